@@ -1,0 +1,254 @@
+"""The command line: argument parsing and output only; every command is a call into the library.
+
+Exit codes: 0 success, 2 bad input (``pcbgantry: error: FILE:LINE: what and why`` on stderr, no
+traceback), 1 a run that failed for another reason (a drive fault while streaming), 130 when
+interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import textwrap
+
+from . import __version__
+from .errors import InputError
+
+PROG = "pcbgantry"
+
+
+def _offset(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not X,Y in mm (e.g. 10,5)") from None
+    return x, y
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text}: must be a positive number")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text}: must be a number >= 0")
+    return v
+
+
+def _add_reader_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--kind", choices=["gerber", "excellon", "gcode"],
+                   help="treat every file as this kind instead of detecting it from its content")
+    p.add_argument("--gerber-backend", choices=["gerbonara", "pygerber"], default="gerbonara",
+                   help="Gerber parser (default gerbonara; pygerber is slower and reads fewer files)")
+
+
+def _add_machine_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--machine", metavar="M.toml",
+                   help="machine file overriding the built-in default (see `pcbgantry machine show --toml`)")
+
+
+def _add_plan_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("toolpaths and placement")
+    g.add_argument("--mode", choices=["print", "isolate"], default="print",
+                   help="copper layers: print follows traces and fills pads with the pen (default); "
+                        "isolate mills isolation outlines")
+    g.add_argument("--origin", choices=["lower-left", "center", "file"], default="lower-left",
+                   help="where the board goes: its lower-left corner at the travel minimum plus the "
+                        "machine's margin (default), its centre at the travel centre, or file coordinates")
+    g.add_argument("--offset", type=_offset, metavar="X,Y", help="shift in mm added after --origin")
+    m = g.add_mutually_exclusive_group()
+    m.add_argument("--mirror", dest="mirror", action="store_true", default=None,
+                   help="mirror every layer in X (default: only bottom layers)")
+    m.add_argument("--no-mirror", dest="mirror", action="store_false", help="never mirror")
+    t = p.add_argument_group("timing")
+    t.add_argument("--profile", choices=["lookahead", "rest"], default="lookahead",
+                   help="lookahead: junction speeds and backward/forward passes (default); "
+                        "rest: every move starts and ends at rest, as in the paper")
+    t.add_argument("--blend", type=_non_negative, metavar="SECONDS",
+                   help="half-width h of the paper's parabolic blend (0 = pure triangle/trapezoid)")
+    t.add_argument("--jerk", type=_positive, metavar="MM_S3", help="set the blend by a jerk limit: h = a / j")
+    t.add_argument("--junction-deviation", type=_positive, metavar="MM",
+                   help="junction deviation for corner speeds (default from the machine file, 0.01 mm)")
+    t.add_argument("--sample-rate", type=_positive, metavar="HZ",
+                   help="also write trajectory.npz: t and q, q', q'', q''' per joint, SI units")
+    t.add_argument("--csv", action="store_true", help="with --sample-rate, also write trajectory.csv")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=textwrap.dedent("""\
+            From PCB CAD/CAM files to motion on a three-axis gantry.
+
+            Board files (Gerber RS-274X/X2 copper and outline, Excellon drill) or CAM G-code go in;
+            ordered point-to-point moves come out, timed with the paper's blended profile and a
+            look-ahead planner, in the machine's coordinates.
+            """),
+        epilog=textwrap.dedent("""\
+            examples:
+              pcbgantry info samples/blinky/*                 what is in each file
+              pcbgantry plan samples/blinky -o out            plan the whole board (all files in the folder)
+              pcbgantry plan board-F_Cu.gbr board.drl -o out --mode isolate --machine my.toml
+              pcbgantry machine show --toml > my.toml         start a machine file from the default
+
+            Exit codes: 0 done, 2 bad input (the message names the file and line), 1 other failure.
+            """),
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("info", help="describe board and G-code files",
+                       description="Describe each file: kind, layer role, units, bounds, and by kind the "
+                                   "dark area and feature counts (Gerber), holes and tools (Excellon), "
+                                   "lines and path lengths (G-code).")
+    p.add_argument("files", nargs="+", metavar="FILE", help="Gerber, Excellon or G-code files, or folders of them")
+    p.add_argument("--json", action="store_true", help="a JSON list, one object per file (keys are stable)")
+    _add_reader_options(p)
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+    p = sub.add_parser("plan", help="board files to timed moves in OUTDIR",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description=textwrap.dedent("""\
+                           Turn board files into ordered, timed moves.
+
+                           Copper layers are printed (or isolated with --mode isolate), drill files
+                           drilled, the outline cut; G-code keeps its own order. Writes to OUTDIR:
+                             moves.csv      one row per move: kind, start and end (mm), feed, source
+                             plan.csv       timing per move: start time, duration, entry/peak/exit speed
+                             summary.json   counts, lengths, travel saved, coverage, cycle time, placement
+                             preview.png    the board with the paths coloured by speed
+                             profile.png    the velocity profile of the longest move (the paper's Fig. 5)
+                             trajectory.npz with --sample-rate (and trajectory.csv with --csv)
+                           Nothing is written when an input is bad."""))
+    p.add_argument("files", nargs="+", metavar="FILE", help="board files or G-code, or folders of them")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory (created)")
+    _add_machine_option(p)
+    _add_reader_options(p)
+    _add_plan_options(p)
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+    p = sub.add_parser("machine", help="show the effective machine",
+                       description="The machine: the built-in default plus a machine file's overrides.")
+    msub = p.add_subparsers(dest="machine_command", metavar="ACTION")
+    ms = msub.add_parser("show", help="every parameter with its unit",
+                         description="Every machine parameter with its unit. --toml writes a machine file "
+                                     "that --machine reads back unchanged: start from it and edit.")
+    _add_machine_option(ms)
+    fmt = ms.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="JSON (keys pen_width_mm, gravity_m_s2, axes are stable)")
+    fmt.add_argument("--toml", action="store_true", help="a machine file")
+    return parser
+
+
+# ----------------------------------------------------------------------------------------------
+# Commands
+
+
+def _progress(args):
+    from .progress import Progress
+
+    return Progress(enabled=not getattr(args, "quiet", False))
+
+
+def cmd_info(args) -> int:
+    from .inputs import describe, format_description, read_inputs
+
+    values = read_inputs(args.files, kind=args.kind, gerber_backend=args.gerber_backend, progress=_progress(args))
+    described = [describe(v) for v in values]
+    if args.json:
+        print(json.dumps(described, indent=2))
+    else:
+        print("\n\n".join(format_description(d) for d in described))
+    return 0
+
+
+def cmd_plan(args) -> int:
+    from . import machine as machine_mod
+    from .job import PlanOptions, render_outputs, run_plan
+    from .outputs import write_all
+
+    m = machine_mod.load(args.machine)
+    opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
+                       profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
+                       junction_deviation_mm=args.junction_deviation, sample_rate_hz=args.sample_rate)
+    progress = _progress(args)
+    job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress)
+    files = render_outputs(job, csv_trajectory=args.csv)
+    written = write_all(args.output, files)
+    for w in job.warnings:
+        print(f"{PROG}: warning: {w}", file=sys.stderr)
+    _print_plan_summary(job, written)
+    return 0
+
+
+def _print_plan_summary(job, written) -> None:
+    from .job import summary
+
+    s = summary(job)
+    print(f"{s['n_moves']} moves, placement offset {s['placement']['offset_mm'][0]:.3f}, "
+          f"{s['placement']['offset_mm'][1]:.3f} mm" + (" mirrored in X" if s["placement"]["mirror_x"] else ""))
+    for name, d in s["moves_by_kind"].items():
+        print(f"  {name:<8} {d['count']:>8} moves {d['length_mm']:>12.2f} mm")
+    t = s["travel_ordering"]
+    if t["before_mm"]:
+        print(f"  travel ordering: {t['before_mm']:.1f} mm -> {t['after_mm']:.1f} mm "
+              f"({100 * (1 - t['after_mm'] / t['before_mm']):.1f} percent saved)")
+    if "coverage" in s:
+        c = s["coverage"]
+        print(f"  print coverage {100 * c['coverage']:.2f} percent, spill {100 * c['spill']:.3f} percent, "
+              f"{c['n_narrow_skipped']} features narrower than the pen left out")
+    if "cycle_time_s" in s:
+        print(f"  cycle time {s['cycle_time_s']:.3f} s ({s['profile']})")
+    print("wrote " + ", ".join(str(p) for p in written))
+
+
+def cmd_machine(args) -> int:
+    from . import machine as machine_mod
+
+    if args.machine_command != "show":
+        raise InputError("machine: choose an action (show)")
+    m = machine_mod.load(args.machine)
+    if args.json:
+        print(json.dumps(machine_mod.to_json_dict(m), indent=2))
+    elif args.toml:
+        sys.stdout.write(machine_mod.to_toml(m))
+    else:
+        print(machine_mod.describe(m))
+    return 0
+
+
+COMMANDS = {"info": cmd_info, "plan": cmd_plan, "machine": cmd_machine}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 2
+    try:
+        return COMMANDS[args.command](args)
+    except InputError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,316 @@
+"""The `plan` pipeline: files -> layers -> toolpaths -> moves -> timed plan, and its outputs.
+
+Each stage is a call into its own module; this one only chains them, keeps the figures each
+stage reports, and writes OUTDIR (everything computed first, every file written atomically).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+
+from . import __version__
+from .board.layer import Layer
+from .errors import InputError
+from .machine import Machine, to_json_dict
+from .moves import Placement, check_travel, compute_placement, gcode_to_moves, paths_to_moves
+from .movetable import KIND_NAMES, Moves
+from .progress import Progress, null_progress
+
+PLAN_FORMAT = "pcbgantry-plan/1"
+MODES = ("print", "isolate")
+_ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
+
+
+@dataclass
+class PlanOptions:
+    mode: str = "print"
+    origin: str = "lower-left"
+    offset: tuple[float, float] | None = None
+    mirror: bool | None = None  # None: mirror bottom layers only
+    profile: str = "lookahead"
+    blend_s: float | None = None
+    jerk_mm_s3: float | None = None
+    junction_deviation_mm: float | None = None
+    sample_rate_hz: float | None = None
+    limit_by_motors: bool = False
+
+
+@dataclass
+class LayerJob:
+    """One input as it went through the pipeline."""
+
+    source: object  # Layer or G-code Program
+    op: str  # print | isolate | drill | outline | gcode
+    placement: Placement
+    n_paths: int = 0
+    stats: dict = field(default_factory=dict)
+    travel: dict = field(default_factory=dict)
+    first_move: int = 0
+    n_moves: int = 0
+
+
+@dataclass
+class Job:
+    machine: Machine
+    options: PlanOptions
+    layers: list[LayerJob]
+    moves: Moves
+    placement: Placement
+    plan: object = None  # planner.Plan
+    trajectory: object = None
+    timings_s: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _board_bounds(layers: list[Layer]) -> tuple | None:
+    """The outline's bounds, or without one the copper's, or anything's."""
+    for roles in (("outline",), ("copper_top", "copper_bottom", "other"), ("drill",)):
+        boxes = [l.bounds_mm for l in layers if l.role in roles and l.bounds_mm is not None]
+        if boxes:
+            b = np.array(boxes)
+            return (b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max())
+    return None
+
+
+def _op_for(layer: Layer, mode: str) -> str:
+    if layer.kind == "excellon" or layer.role == "drill":
+        return "drill"
+    if layer.role == "outline":
+        return "outline"
+    return mode
+
+
+def _toolpaths(layer: Layer, op: str, machine: Machine):
+    from .toolpath import drill_paths, isolation_paths, outline_paths, print_paths
+
+    t = machine.tool
+    if op == "print":
+        return print_paths(layer, t.pen_width_mm)
+    if op == "isolate":
+        return isolation_paths(layer, t.isolation_tool_diameter_mm, t.isolation_passes, t.isolation_overlap)
+    if op == "drill":
+        return drill_paths(layer)
+    return outline_paths(layer, t.outline_tool_diameter_mm)
+
+
+def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
+                timings: dict | None = None) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
+    """Toolpaths and placement for every input, then the move table (checked against travel)."""
+    from .toolpath import Path, order_paths
+
+    progress = progress or null_progress()
+    timings = {} if timings is None else timings
+    warnings: list[str] = []
+    if options.mode not in MODES:
+        raise InputError(f"unknown mode '{options.mode}' (choose {' or '.join(MODES)})")
+    layers = [v for v in inputs if isinstance(v, Layer)]
+    programs = [v for v in inputs if not isinstance(v, Layer)]
+    for l in layers:
+        for w in l.warnings:
+            warnings.append(f"{l.path}: {w}")
+        if l.is_empty:
+            warnings.append(f"{l.path}: empty layer, nothing to do")
+    layers = sorted((l for l in layers if not l.is_empty), key=lambda l: _ROLE_ORDER.get(l.role, 2))
+
+    bounds = _board_bounds(layers)
+    if bounds is None and programs:
+        bs = [p.bounds_mm for p in programs if p.bounds_mm is not None]
+        if bs:
+            b = np.array(bs)
+            bounds = (b[:, 0].min(), b[:, 1].min(), b[:, 3].max(), b[:, 4].max())
+    has_top = any(l.role == "copper_top" for l in layers)
+
+    def placement_for(role: str) -> Placement:
+        if options.mirror is not None:
+            mirror = options.mirror
+        else:
+            # A bottom layer is mirrored in X; drill and outline follow the side being worked
+            # when the job has only the bottom copper.
+            mirror = role == "copper_bottom" or (role in ("drill", "outline") and not has_top and
+                                                 any(l.role == "copper_bottom" for l in layers))
+        return compute_placement(bounds, machine, options.origin, options.offset, mirror)
+
+    jobs: list[LayerJob] = []
+    parts: list[Moves] = []
+    pos = (machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0])
+    for layer in layers:
+        op = _op_for(layer, options.mode)
+        pl = placement_for(layer.role)
+        t0 = time.perf_counter()
+        progress.stage(f"toolpaths {op}")
+        tp = _toolpaths(layer, op, machine)
+        t1 = time.perf_counter()
+        placed = [replace(p, coords=pl.apply(p.coords)) for p in tp.paths]
+        progress.stage(f"ordering {len(placed)} paths")
+        ordered, travel = order_paths(placed, start_xy=pos)
+        t2 = time.perf_counter()
+        mv = paths_to_moves(ordered, machine, Placement(), start_xy=pos)
+        t3 = time.perf_counter()
+        timings[f"toolpaths:{layer.path}"] = t1 - t0
+        timings[f"order:{layer.path}"] = t2 - t1
+        timings[f"moves:{layer.path}"] = t3 - t2
+        if ordered:
+            pos = tuple(ordered[-1].coords[-1])
+        jobs.append(LayerJob(layer, op, pl, len(ordered), dict(tp.stats), dict(travel)))
+        parts.append(mv)
+    for prog in programs:
+        pl = compute_placement(bounds, machine, options.origin, options.offset, bool(options.mirror))
+        t0 = time.perf_counter()
+        mv = gcode_to_moves(prog, machine, pl)
+        timings[f"moves:{prog.path}"] = time.perf_counter() - t0
+        for w in prog.warnings:
+            warnings.append(f"{prog.path}: {w}")
+        jobs.append(LayerJob(prog, "gcode", pl))
+        parts.append(mv)
+    progress.finish()
+    first = 0
+    for j, mv in zip(jobs, parts):
+        j.first_move, j.n_moves = first, len(mv)
+        first += len(mv)
+    moves = Moves.concat(parts)
+    check_travel(moves, machine)
+    main = jobs[0].placement if jobs else compute_placement(bounds, machine, options.origin, options.offset, False)
+    return jobs, moves, main, warnings
+
+
+def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind: str | None = None,
+             gerber_backend: str = "gerbonara", progress: Progress | None = None) -> Job:
+    """Everything `pcbgantry plan` computes, in memory (nothing is written)."""
+    from .inputs import read_inputs
+    from .planner import plan_moves
+
+    progress = progress or null_progress()
+    timings: dict = {}
+    t0 = time.perf_counter()
+    inputs = read_inputs(paths, kind=kind, gerber_backend=gerber_backend, progress=progress)
+    timings["read"] = time.perf_counter() - t0
+    jobs, moves, placement, warnings = build_moves(inputs, machine, options, progress, timings)
+    if not len(moves):
+        warnings.append("no moves: every input was empty")
+    t0 = time.perf_counter()
+    progress.stage(f"planning {len(moves)} moves")
+    plan = plan_moves(moves, machine, profile=options.profile, blend_s=options.blend_s,
+                      jerk_mm_s3=options.jerk_mm_s3, junction_deviation_mm=options.junction_deviation_mm)
+    timings["plan"] = time.perf_counter() - t0
+    job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings)
+    if options.sample_rate_hz:
+        from .trajectory import sample
+
+        t0 = time.perf_counter()
+        progress.stage("sampling trajectory")
+        job.trajectory = sample(plan, machine, options.sample_rate_hz)
+        timings["sample"] = time.perf_counter() - t0
+    progress.finish()
+    return job
+
+
+# ----------------------------------------------------------------------------------------------
+# Outputs
+
+
+def moves_csv(moves: Moves) -> str:
+    """moves.csv: index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source."""
+    n = len(moves)
+    header = "index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source\n"
+    if n == 0:
+        return header
+    names = np.array(KIND_NAMES)[moves.kind]
+    src = np.array(moves.sources, dtype=object)[moves.source] if moves.sources else np.full(n, "", object)
+    src = [s if "," not in s and '"' not in s else '"' + s.replace('"', '""') + '"' for s in src]
+    nums = np.column_stack([moves.start, moves.end, moves.feed])
+    rows = [f"{i},{k},{a:.6f},{b:.6f},{c:.6f},{d:.6f},{e:.6f},{f:.6f},{g:.6g},{s}"
+            for i, k, (a, b, c, d, e, f, g), s in zip(range(n), names, nums.tolist(), src)]
+    return header + "\n".join(rows) + "\n"
+
+
+def _lengths_by_kind(moves: Moves) -> dict:
+    L = moves.length
+    out = {}
+    for code, name in enumerate(KIND_NAMES):
+        m = moves.kind == code
+        if m.any():
+            out[name] = {"count": int(m.sum()), "length_mm": float(L[m].sum())}
+    return out
+
+
+def summary(job: Job) -> dict:
+    moves = job.moves
+    if len(moves):
+        pts = np.concatenate([moves.start, moves.end])
+        bounds = {"min_mm": pts.min(0).tolist(), "max_mm": pts.max(0).tolist()}
+    else:
+        bounds = None
+    layers = []
+    for lj in job.layers:
+        d = {"path": lj.source.path, "op": lj.op, "placement": lj.placement.as_json(),
+             "first_move": lj.first_move, "n_moves": lj.n_moves}
+        if isinstance(lj.source, Layer):
+            d["role"] = lj.source.role
+            d["n_paths"] = lj.n_paths
+            d["toolpaths"] = lj.stats
+            d["travel"] = lj.travel
+        layers.append(d)
+    travel_before = sum(l.travel.get("travel_before_mm", 0.0) for l in job.layers)
+    travel_after = sum(l.travel.get("travel_after_mm", 0.0) for l in job.layers)
+    s = {
+        "format": PLAN_FORMAT,
+        "pcbgantry_version": __version__,
+        "machine": job.machine.name,
+        "mode": job.options.mode,
+        "profile": job.options.profile,
+        "placement": job.placement.as_json(),
+        "n_moves": len(moves),
+        "moves_by_kind": _lengths_by_kind(moves),
+        "travel_ordering": {"before_mm": travel_before, "after_mm": travel_after},
+        "bounds": bounds,
+        "layers": layers,
+        "warnings": job.warnings,
+    }
+    cov = [l.stats for l in job.layers if l.op == "print" and "coverage" in l.stats]
+    if cov:
+        copper = sum(c.get("copper_mm2", 0.0) for c in cov)
+        s["coverage"] = {
+            "coverage": sum(c["coverage"] * c.get("copper_mm2", 0.0) for c in cov) / copper if copper else 0.0,
+            "spill": sum(c.get("spill", 0.0) * c.get("copper_mm2", 0.0) for c in cov) / copper if copper else 0.0,
+            "n_narrow_skipped": int(sum(c.get("n_narrow_skipped", 0) for c in cov)),
+        }
+    if job.plan is not None:
+        s["cycle_time_s"] = float(job.plan.cycle_time)
+        s["time_by_kind_s"] = {k: float(v) for k, v in job.plan.time_by_kind().items()}
+        s["n_dropped_zero_length"] = int(getattr(job.plan, "n_dropped_zero_length", 0))
+    s["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
+    s["machine_parameters"] = to_json_dict(job.machine)
+    return s
+
+
+def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, bytes | str]]:
+    """Every file of OUTDIR, in memory: (name, content)."""
+    from .outputs import csv_text, figure_png, json_text
+    from .report.preview import preview_figure
+
+    files: list[tuple[str, bytes | str]] = [("moves.csv", moves_csv(job.moves))]
+    if job.plan is not None:
+        table = job.plan.table()
+        names = list(table.keys())
+        fmts = ["%d" if k == "index" else None if k == "kind" else "%.9g" for k in names]
+        files.append(("plan.csv", csv_text(names, [table[k] for k in names], fmts)))
+    files.append(("preview.png", figure_png(preview_figure(job))))
+    if job.plan is not None and len(job.moves):
+        from .report.profile_plot import profile_figure
+
+        L = job.plan.length if hasattr(job.plan, "length") else job.moves.length
+        fig = profile_figure(job.plan, int(np.argmax(L)), None)
+        if fig is not None:
+            files.append(("profile.png", figure_png(fig)))
+    if job.trajectory is not None:
+        from .trajectory import npz_bytes, csv_string
+
+        files.append(("trajectory.npz", npz_bytes(job.trajectory)))
+        if csv_trajectory:
+            files.append(("trajectory.csv", csv_string(job.trajectory)))
+    files.append(("summary.json", json_text(summary(job))))
+    return files

@@ -1,0 +1,305 @@
+"""Placement and segmentation: toolpaths and G-code become the move table, in machine mm.
+
+Placement puts a board's file coordinates on the machine: machine = (+-file_x + dx, file_y + dy)
+(the sign is - for a bottom layer, mirrored in X). Segmentation turns paths into travel / plunge /
+work / retract rows and splits arcs by chord tolerance with GRBL's formula, all with numpy index
+arithmetic (no Python loop per move). Every move is checked against the machine's travel.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .errors import InputError
+from .machine import Machine
+from .movetable import CUT, DRILL, DWELL, PLUNGE, PRINT, RETRACT, TRAVEL, KIND_NAMES, Moves
+
+# An arc that would need more chords than this is an input error, not a memory blow-up.
+MAX_ARC_CHORDS = 20_000_000
+
+
+@dataclass(frozen=True)
+class Placement:
+    """machine_x = (-file_x if mirror_x else file_x) + dx, machine_y = file_y + dy."""
+
+    offset_mm: tuple[float, float] = (0.0, 0.0)
+    mirror_x: bool = False
+
+    def apply(self, xy: np.ndarray) -> np.ndarray:
+        out = np.array(xy, dtype=float, copy=True)
+        if self.mirror_x:
+            out[..., 0] = -out[..., 0]
+        out[..., 0] += self.offset_mm[0]
+        out[..., 1] += self.offset_mm[1]
+        return out
+
+    def as_json(self) -> dict:
+        return {"offset_mm": [float(self.offset_mm[0]), float(self.offset_mm[1])], "mirror_x": bool(self.mirror_x)}
+
+
+ORIGINS = ("lower-left", "center", "file")
+
+
+def compute_placement(bounds: Sequence[float] | None, machine: Machine, origin: str = "lower-left",
+                      offset: Sequence[float] | None = None, mirror_x: bool = False) -> Placement:
+    """Where the board goes.
+
+    ``bounds`` is the board's [xmin, ymin, xmax, ymax] in file mm (its outline, or the copper
+    without one). ``lower-left`` (default) puts the board's lower-left corner at the machine's
+    travel minimum plus the margin of the machine file; ``center`` puts the board's centre at the
+    centre of the travel; ``file`` keeps file coordinates. ``offset`` is added after that.
+    """
+    if origin not in ORIGINS:
+        raise InputError(f"unknown origin '{origin}' (choose {', '.join(ORIGINS)})")
+    dx = dy = 0.0
+    if bounds is not None and origin != "file":
+        xmin, ymin, xmax, ymax = bounds
+        if mirror_x:
+            xmin, xmax = -xmax, -xmin
+        tx, ty = machine.axes[0].travel_mm, machine.axes[1].travel_mm
+        if origin == "lower-left":
+            m = machine.tool.margin_mm
+            dx, dy = tx[0] + m - xmin, ty[0] + m - ymin
+        else:
+            dx = (tx[0] + tx[1]) / 2 - (xmin + xmax) / 2
+            dy = (ty[0] + ty[1]) / 2 - (ymin + ymax) / 2
+    if offset is not None:
+        dx += float(offset[0])
+        dy += float(offset[1])
+    return Placement((dx, dy), bool(mirror_x))
+
+
+# ----------------------------------------------------------------------------------------------
+# Toolpaths to moves
+
+_OP_KIND = {"print": PRINT, "isolate": CUT, "outline": CUT, "drill": DRILL}
+
+
+def _op_depth(machine: Machine, op: str) -> float:
+    """Machine Z of the work stroke for an operation (work Z = 0 is the board surface)."""
+    t = machine.tool
+    return t.surface_z_mm + {
+        "print": t.pen_down_mm,
+        "isolate": -t.cut_depth_mm,
+        "outline": -t.outline_depth_mm,
+        "drill": -t.drill_depth_mm,
+    }[op]
+
+
+def paths_to_moves(paths: Sequence, machine: Machine, placement: Placement,
+                   start_xy: Sequence[float] | None = None) -> Moves:
+    """Ordered toolpaths (``toolpath.paths.Path``) to moves.
+
+    Per path: travel at the safe height to its start, plunge, the work strokes along its points
+    (for a drill hit the plunge is the drill stroke), retract. Built with index arithmetic over
+    all paths at once.
+    """
+    if not paths:
+        return Moves()
+    t = machine.tool
+    safe_z = t.surface_z_mm + t.pen_up_mm
+    n_pts = np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths))
+    ops = [p.op for p in paths]
+    is_drill = np.fromiter((o == "drill" for o in ops), dtype=bool, count=len(paths))
+    work_z = np.fromiter((_op_depth(machine, o) for o in ops), dtype=float, count=len(paths))
+    work_kind = np.fromiter((_OP_KIND[o] for o in ops), dtype=np.int8, count=len(paths))
+    pts = placement.apply(np.concatenate([np.asarray(p.coords, float).reshape(-1, 2) for p in paths]))
+    first = np.concatenate([[0], np.cumsum(n_pts)[:-1]])
+    last = first + n_pts - 1
+
+    # Rows per path: travel, plunge, (n - 1) work strokes, retract. A drill hit has no strokes.
+    n_work = np.where(is_drill, 0, n_pts - 1)
+    rows = 3 + n_work
+    row0 = np.concatenate([[0], np.cumsum(rows)[:-1]])
+    total = int(rows.sum())
+    start = np.empty((total, 3))
+    end = np.empty((total, 3))
+    kind = np.empty(total, dtype=np.int8)
+    feed = np.empty(total)
+
+    if start_xy is None:
+        start_xy = (machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0])
+    prev_end = np.empty((len(paths), 2))
+    prev_end[0] = start_xy
+    prev_end[1:] = pts[last[:-1]]
+
+    tr = row0
+    start[tr, :2], start[tr, 2] = prev_end, safe_z
+    end[tr, :2], end[tr, 2] = pts[first], safe_z
+    kind[tr], feed[tr] = TRAVEL, t.travel_feed_mm_s
+
+    pl = row0 + 1
+    start[pl, :2], start[pl, 2] = pts[first], safe_z
+    end[pl, :2], end[pl, 2] = pts[first], work_z
+    kind[pl] = np.where(is_drill, DRILL, PLUNGE)
+    feed[pl] = t.plunge_feed_mm_s
+
+    # Work strokes: point k -> k + 1 of each non-drill path.
+    path_of_stroke = np.repeat(np.arange(len(paths)), n_work)
+    k = np.arange(int(n_work.sum())) - np.repeat(np.cumsum(n_work) - n_work, n_work)
+    wr = np.repeat(row0 + 2, n_work) + k
+    a = np.repeat(first, n_work) + k
+    start[wr, :2], start[wr, 2] = pts[a], work_z[path_of_stroke]
+    end[wr, :2], end[wr, 2] = pts[a + 1], work_z[path_of_stroke]
+    kind[wr], feed[wr] = work_kind[path_of_stroke], t.print_feed_mm_s
+
+    rt = row0 + rows - 1
+    start[rt, :2], start[rt, 2] = pts[last], work_z
+    end[rt, :2], end[rt, 2] = pts[last], safe_z
+    kind[rt], feed[rt] = RETRACT, t.travel_feed_mm_s
+
+    source = np.repeat(np.arange(len(paths), dtype=np.int32), rows)
+    moves = Moves(start, end, kind, feed, source, np.full(total, np.inf), np.zeros(total),
+                  [p.source for p in paths])
+    # A retract followed by a plunge at the same point, or a travel of zero length, is no move.
+    return moves.take(np.linalg.norm(end - start, axis=1) > 1e-9)
+
+
+# ----------------------------------------------------------------------------------------------
+# G-code to moves
+
+
+def arc_chord_counts(radius: np.ndarray, sweep: np.ndarray, tol: float) -> np.ndarray:
+    """GRBL's count of chords for an arc: floor(|sweep| r / 2 / sqrt(tol (2 r - tol))), at least 1."""
+    r = np.maximum(radius, tol)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.floor(np.abs(0.5 * sweep * r) / np.sqrt(tol * (2 * r - tol)))
+    return np.maximum(np.nan_to_num(n, nan=1.0, posinf=MAX_ARC_CHORDS + 1), 1).astype(np.int64)
+
+
+def _arc_sweep(start: np.ndarray, end: np.ndarray, centre: np.ndarray, cw: np.ndarray) -> np.ndarray:
+    """Signed sweep angle (ccw positive) of each arc; a coincident start and end is a full circle."""
+    a0 = np.arctan2(start[:, 1] - centre[:, 1], start[:, 0] - centre[:, 0])
+    a1 = np.arctan2(end[:, 1] - centre[:, 1], end[:, 0] - centre[:, 0])
+    d = a1 - a0
+    ccw_sweep = np.mod(d, 2 * np.pi)
+    full = np.hypot(end[:, 0] - start[:, 0], end[:, 1] - start[:, 1]) < 1e-9
+    ccw_sweep = np.where(full | (ccw_sweep < 1e-12), 2 * np.pi, ccw_sweep)
+    cw_sweep = ccw_sweep - 2 * np.pi
+    cw_sweep = np.where(full | (cw_sweep > -1e-12), -2 * np.pi, cw_sweep)
+    return np.where(cw, cw_sweep, ccw_sweep)
+
+
+def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm: float | None = None) -> Moves:
+    """A parsed G-code ``Program`` to moves in machine mm.
+
+    Its coordinates are work coordinates (as after G54/G92): XY are placed like a board, and work
+    Z = 0 is the board surface at machine Z = ``tool.surface_z_mm``. Arcs are split by chord
+    tolerance (GRBL). Kinds: pure Z moves are plunge (down) or retract (up), canned-cycle strokes
+    drill, G0 with XY travel, G1/G2/G3 with XY cut, G4 dwell.
+    """
+    from .board.gcode import ARC_CCW, ARC_CW, DWELL as G_DWELL, RAPID
+
+    tol = machine.planner.chord_tolerance_mm if chord_tol_mm is None else chord_tol_mm
+    if not (tol > 0 and math.isfinite(tol)):
+        raise InputError(f"chord tolerance {tol} mm: must be a positive number")
+    n = len(program.kind)
+    if n == 0:
+        return Moves()
+    gk = np.asarray(program.kind)
+    is_arc = (gk == ARC_CW) | (gk == ARC_CCW)
+    s3 = np.asarray(program.start, float)
+    e3 = np.asarray(program.end, float)
+    centre = np.asarray(program.centre, float)
+
+    counts = np.ones(n, dtype=np.int64)
+    radius = np.full(n, np.inf)
+    sweep = np.zeros(n)
+    if is_arc.any():
+        ia = np.flatnonzero(is_arc)
+        radius[ia] = np.hypot(s3[ia, 0] - centre[ia, 0], s3[ia, 1] - centre[ia, 1])
+        sweep[ia] = _arc_sweep(s3[ia], e3[ia], centre[ia], gk[ia] == ARC_CW)
+        counts[ia] = arc_chord_counts(radius[ia], sweep[ia], tol)
+        total_chords = int(counts[ia].sum())
+        if total_chords > MAX_ARC_CHORDS:
+            worst = ia[np.argmax(counts[ia])]
+            raise InputError(
+                f"arc of radius {radius[worst]:.6g} mm would need {counts[worst]:.3g} chords at "
+                f"{tol} mm tolerance (limit {MAX_ARC_CHORDS} in all)", program.path, int(program.line[worst]))
+
+    # Expand every row into its chords: chord j of k for arcs, the row itself otherwise.
+    row = np.repeat(np.arange(n), counts)
+    j = np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
+    k = counts[row]
+    f0 = j / k
+    f1 = (j + 1) / k
+    start = s3[row] + (e3[row] - s3[row]) * f0[:, None]  # straight rows and Z of helices
+    end = s3[row] + (e3[row] - s3[row]) * f1[:, None]
+    arc_rows = is_arc[row]
+    if arc_rows.any():
+        ra = row[arc_rows]
+        a0 = np.arctan2(s3[ra, 1] - centre[ra, 1], s3[ra, 0] - centre[ra, 0])
+        for f, out in ((f0[arc_rows], start), (f1[arc_rows], end)):
+            ang = a0 + sweep[ra] * f
+            xy = np.stack([centre[ra, 0] + radius[ra] * np.cos(ang), centre[ra, 1] + radius[ra] * np.sin(ang)], 1)
+            out[arc_rows, :2] = xy
+        # Land exactly on the programmed end point.
+        last = arc_rows & (j == k - 1)
+        end[last, :2] = e3[row[last], :2]
+
+    xy_len = np.hypot(end[:, 0] - start[:, 0], end[:, 1] - start[:, 1])
+    dz = end[:, 2] - start[:, 2]
+    g = gk[row]
+    kind = np.where(g == RAPID, TRAVEL, CUT).astype(np.int8)
+    z_only = (xy_len < 1e-12) & (np.abs(dz) > 0)
+    kind[z_only & (dz < 0)] = PLUNGE
+    kind[z_only & (dz > 0)] = RETRACT
+    drill = np.asarray(program.drill, bool)[row]
+    kind[drill] = DRILL
+    kind[g == G_DWELL] = DWELL
+
+    feed = np.asarray(program.feed, float)[row]
+    feed = np.where(g == RAPID, machine.tool.travel_feed_mm_s, feed)
+    feed = np.where(g == G_DWELL, 0.0, feed)
+
+    start[:, :2] = placement.apply(start[:, :2])
+    end[:, :2] = placement.apply(end[:, :2])
+    start[:, 2] += machine.tool.surface_z_mm
+    end[:, 2] += machine.tool.surface_z_mm
+
+    lines = np.asarray(program.line)
+    uniq, source = np.unique(lines[row], return_inverse=True)
+    sources = [f"{program.path}:{int(l)}" for l in uniq]
+    dwell = np.asarray(program.dwell, float)[row]
+    moves = Moves(start, end, kind, feed, source.astype(np.int32), radius[row], dwell, sources)
+    keep = (np.linalg.norm(end - start, axis=1) > 1e-12) | (kind == DWELL)
+    return moves.take(keep)
+
+
+# ----------------------------------------------------------------------------------------------
+# Travel check
+
+
+def split_source(source: str) -> tuple[str | None, int | None]:
+    """'file:123 feature' -> ('file', 123); a source without a line number -> (source, None)."""
+    head = source.split(" ", 1)[0]
+    path, _, line = head.rpartition(":")
+    if path and line.isdigit():
+        return path, int(line)
+    return source or None, None
+
+
+def check_travel(moves: Moves, machine: Machine) -> None:
+    """Raise InputError naming the first move that leaves the machine's travel, and its source."""
+    if not len(moves):
+        return
+    lo = np.array([a.travel_mm[0] for a in machine.axes])
+    hi = np.array([a.travel_mm[1] for a in machine.axes])
+    eps = 1e-9
+    pts = np.stack([moves.start, moves.end], 1)  # (N, 2, 3)
+    bad = ((pts < lo - eps) | (pts > hi + eps) | ~np.isfinite(pts)).any(axis=(1, 2))
+    if not bad.any():
+        return
+    i = int(np.argmax(bad))
+    p = moves.end[i] if ((moves.end[i] < lo - eps) | (moves.end[i] > hi + eps)).any() else moves.start[i]
+    axis = int(np.argmax((p < lo - eps) | (p > hi + eps) | ~np.isfinite(p)))
+    a = machine.axes[axis]
+    path, line = split_source(moves.source_of(i))
+    raise InputError(
+        f"move {i} ({KIND_NAMES[moves.kind[i]]}) reaches {a.name} = {p[axis]:.4g} mm, outside the machine's "
+        f"travel {a.name} [{a.travel_mm[0]:g}, {a.travel_mm[1]:g}] mm ({int(bad.sum())} moves outside in all; "
+        f"move the board with --origin/--offset or use a larger machine)", path, line)

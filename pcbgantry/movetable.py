@@ -1,0 +1,76 @@
+"""The move table: the point-to-point moves the gantry makes, in machine coordinates (mm).
+
+This is the hand-over value between board files and timing: ``moves.py`` builds it from toolpaths
+or G-code, ``planner.py`` times it. Columns are numpy arrays of one length, one row per move.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Move kinds. PRINT and CUT are the working moves (pen down / tool in material).
+PRINT, CUT, TRAVEL, PLUNGE, RETRACT, DRILL, DWELL = range(7)
+KIND_NAMES = ("print", "cut", "travel", "plunge", "retract", "drill", "dwell")
+KIND_CODES = {n: i for i, n in enumerate(KIND_NAMES)}
+
+
+@dataclass
+class Moves:
+    """Point-to-point moves.
+
+    start, end: (N, 3) machine X, Y, Z in mm.
+    kind: (N,) int8, one of PRINT .. DWELL (``KIND_NAMES`` gives the names).
+    feed: (N,) mm/s, the feed limit asked for the move (F word, or the machine file).
+    source: (N,) int32 index into ``sources`` (file:line or feature).
+    arc_radius: (N,) mm, radius of the arc the move was cut from (inf for straight moves), so the
+        planner can cap the speed at sqrt(a r).
+    dwell: (N,) s, pause time of DWELL rows (zero-length moves), 0 elsewhere.
+    """
+
+    start: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    end: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    kind: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
+    feed: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    source: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
+    arc_radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    dwell: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sources: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self.end - self.start
+
+    @property
+    def length(self) -> np.ndarray:
+        return np.linalg.norm(self.end - self.start, axis=1)
+
+    def source_of(self, i: int) -> str:
+        return self.sources[int(self.source[i])] if len(self.sources) else ""
+
+    def take(self, index: np.ndarray) -> "Moves":
+        """The rows at ``index`` (a boolean mask or integer array), sharing ``sources``."""
+        return Moves(self.start[index], self.end[index], self.kind[index], self.feed[index],
+                     self.source[index], self.arc_radius[index], self.dwell[index], self.sources)
+
+    @staticmethod
+    def concat(parts: list["Moves"]) -> "Moves":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return Moves()
+        sources: list[str] = []
+        src = []
+        for p in parts:
+            src.append(p.source + len(sources))
+            sources.extend(p.sources)
+        return Moves(
+            np.concatenate([p.start for p in parts]), np.concatenate([p.end for p in parts]),
+            np.concatenate([p.kind for p in parts]).astype(np.int8),
+            np.concatenate([p.feed for p in parts]), np.concatenate(src).astype(np.int32),
+            np.concatenate([p.arc_radius for p in parts]), np.concatenate([p.dwell for p in parts]),
+            sources,
+        )

@@ -1,0 +1,78 @@
+"""Writing output files safely: to a temporary name beside the target, then an atomic rename.
+
+A command computes everything first and writes last, so a failure leaves no half-written file
+and, for a new output directory, no directory at all.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterable, Sequence
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def json_text(data) -> str:
+    return json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n"
+
+
+def csv_text(header: Sequence[str], columns: Sequence[Sequence], formats: Sequence[str] | None = None) -> str:
+    """CSV from column arrays; ``formats`` gives a %-format per column (``None`` = str)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    n = len(columns[0]) if columns else 0
+    fmts = formats or [None] * len(columns)
+    cols = []
+    for col, f in zip(columns, fmts):
+        if f is None:
+            cols.append([str(v) for v in col])
+        else:
+            cols.append([f % v for v in col])
+    w.writerows(zip(*cols)) if n else None
+    return buf.getvalue()
+
+
+def figure_png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write_all(outdir: str | os.PathLike, files: Iterable[tuple[str, bytes | str]]) -> list[Path]:
+    """Write every (name, content) into ``outdir``, each atomically; returns the paths."""
+    out = []
+    for name, content in files:
+        p = Path(outdir) / name
+        if isinstance(content, str):
+            write_text_atomic(p, content)
+        else:
+            write_bytes_atomic(p, content)
+        out.append(p)
+    return out

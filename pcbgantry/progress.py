@@ -1,0 +1,64 @@
+"""A small progress bar on stderr for long work (parsing a large board, planning, streaming).
+
+Shown only when stderr is a terminal (or ``force=True``); ``--quiet`` turns it off. It redraws at
+most ten times a second so it costs nothing on hot paths.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    def __init__(self, enabled: bool = True, stream=None, force: bool = False):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled and (force or getattr(self.stream, "isatty", lambda: False)())
+        self._label = ""
+        self._total = 0.0
+        self._done = 0.0
+        self._last = 0.0
+        self._t0 = time.monotonic()
+
+    def stage(self, label: str, total: float = 0.0) -> "Progress":
+        """Start a stage; ``total`` > 0 shows a bar, 0 just the label."""
+        self.finish()
+        self._label, self._total, self._done = label, float(total), 0.0
+        self._t0 = time.monotonic()
+        self._draw(force=True)
+        return self
+
+    def advance(self, n: float = 1.0) -> None:
+        self._done += n
+        self._draw()
+
+    def set(self, done: float) -> None:
+        self._done = done
+        self._draw()
+
+    def finish(self) -> None:
+        if self.enabled and self._label:
+            self._done = self._total
+            self._draw(force=True, end=True)
+        self._label = ""
+
+    def _draw(self, force: bool = False, end: bool = False) -> None:
+        if not self.enabled or not self._label:
+            return
+        now = time.monotonic()
+        if not force and now - self._last < 0.1:
+            return
+        self._last = now
+        el = now - self._t0
+        if self._total > 0:
+            frac = min(1.0, self._done / self._total)
+            bar = "#" * int(frac * 30)
+            text = f"\r{self._label:<22} [{bar:<30}] {frac * 100:5.1f}% {el:6.1f}s"
+        else:
+            text = f"\r{self._label:<22} {el:6.1f}s"
+        self.stream.write(text + ("\n" if end else ""))
+        self.stream.flush()
+
+
+def null_progress() -> Progress:
+    return Progress(enabled=False)
