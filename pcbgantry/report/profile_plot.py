@@ -1,0 +1,96 @@
+"""The velocity profile of one move, drawn the way the paper's Fig. 5 does: accelerate, parabolic
+blend, decelerate (and the cruise at the speed limit when there is one), with t_a, t_m, t_b and
+v_b, v_mp marked. Matplotlib with the Agg backend (no display needed)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..movetable import KIND_NAMES  # noqa: E402
+
+REGION_COLOURS = {"accelerate": "#4C72B0", "blend": "#DD8452", "cruise": "#55A868", "decelerate": "#C44E52"}
+
+
+def profile_figure(plan, index: int, path, n_points: int = 400):
+    """Plot move ``index`` of ``plan`` (velocity against time from the move's start) to ``path``
+    (format from its suffix) and return the path; with ``path=None`` return the figure."""
+    i = int(index)
+    if not 0 <= i < len(plan):
+        raise IndexError(f"move {index} not in a plan of {len(plan)} moves")
+    p = plan.profile
+    T = float(p.duration[i])
+    starts = p.phase_starts()[i]
+    durs = p.phase_durations()[i]
+    t = np.linspace(0.0, T, n_points) if T > 0 else np.zeros(1)
+    _, v, a, _ = p.evaluate(np.full(len(t), i), t)
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    names = ("accelerate", "blend", "cruise", "blend", "decelerate")
+    seen = set()
+    for k, name in enumerate(names):
+        if durs[k] <= 0:
+            continue
+        label = name if name not in seen else None
+        seen.add(name)
+        ax.axvspan(starts[k], starts[k] + durs[k], color=REGION_COLOURS[name], alpha=0.15, label=label)
+    ax.plot(t, v, color="k", lw=1.8, label="v(t)")
+    # the paper's marks: t_a (end of accelerate), t_b (start of decelerate), the vertex t_m
+    t_a = starts[1]
+    t_b = starts[4]
+    t_m = starts[2] if durs[2] == 0 else None
+    v_b = float(p.v_peak[i] - p.accel[i] * p.blend_up[i] / 2)
+    for tt, lab in ((t_a, "$t_a$"), (t_b, "$t_b$")):
+        ax.axvline(tt, color="0.4", ls=":", lw=0.8)
+        ax.annotate(lab, (tt, 0), xytext=(2, 2), textcoords="offset points", fontsize=9)
+    if t_m is not None and durs[1] + durs[3] > 0:
+        ax.axvline(t_m, color="0.4", ls="--", lw=0.8)
+        ax.annotate("$t_m$", (t_m, 0), xytext=(2, 2), textcoords="offset points", fontsize=9)
+    ax.axhline(float(p.v_peak[i]), color="0.6", lw=0.6)
+    peak_name = "cruise" if durs[2] > 0 else "$v_{mp}$"
+    ax.annotate(f"{peak_name} = {p.v_peak[i]:.4g} mm/s", (0, float(p.v_peak[i])), xytext=(2, 3),
+                textcoords="offset points", fontsize=8)
+    if durs[1] > 0:
+        ax.plot([t_a], [v_b], "o", ms=4, color=REGION_COLOURS["blend"])
+        ax.annotate("$v_b$", (t_a, v_b), xytext=(-14, 4), textcoords="offset points", fontsize=9)
+    kind = KIND_NAMES[int(plan.kind[i])]
+    ax.set_title(f"move {int(plan.index[i])} ({kind}): {plan.length[i]:.4g} mm in {T * 1e3:.4g} ms, "
+                 f"a = {p.accel[i]:.4g} mm/s$^2$, blend {plan.blend[i] * 1e3:.3g} ms", fontsize=9)
+    ax.set_xlabel("t (s, from the move's start)")
+    ax.set_ylabel("v (mm/s)")
+    ax.set_xlim(0, max(T, 1e-12))
+    ax.set_ylim(0, max(float(np.max(v)) * 1.12, 1e-9))
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    if path is None:
+        return fig
+    path = os.fspath(path)
+    root, ext = os.path.splitext(path)
+    fd, tmp = tempfile.mkstemp(prefix=".fig-", suffix=ext or ".png", dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    try:
+        fig.savefig(tmp)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def speed_colours(plan, cmap: str = "viridis", vmax: float | None = None):
+    """Speed per move for colouring a path preview: (speed_mm_s, rgba).
+
+    speed is the move's mean speed, length / duration (0 for DWELL rows); rgba (N, 4) maps it
+    through ``cmap`` over [0, vmax] (default: the fastest move)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed = np.where(plan.duration > 0, plan.length / plan.duration, 0.0)
+    top = float(vmax) if vmax else (float(speed.max()) if len(speed) and speed.max() > 0 else 1.0)
+    rgba = matplotlib.colormaps[cmap](np.clip(speed / top, 0.0, 1.0))
+    return speed, rgba
