@@ -149,6 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
     fmt = ms.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="JSON (keys pen_width_mm, gravity_m_s2, axes are stable)")
     fmt.add_argument("--toml", action="store_true", help="a machine file")
+    p = sub.add_parser("equations", help="print the equations of motion the bond graph derives",
+                       description="Build the gantry's bond graph (the paper's mechanical model, or with "
+                                   "--motors the motors, windings and transmissions too), assign causality "
+                                   "and print the derived equations of motion, as the paper did with Maple.")
+    _add_machine_option(p)
+    p.add_argument("--motors", action="store_true", help="include motors and transmissions (electrical domain)")
     return parser
 
 
@@ -229,7 +235,16 @@ def cmd_machine(args) -> int:
     return 0
 
 
-COMMANDS = {"info": cmd_info, "plan": cmd_plan, "machine": cmd_machine}
+def cmd_equations(args) -> int:
+    from . import machine as machine_mod
+    from .dynamics import equations_text, validate_for_dynamics
+
+    m = validate_for_dynamics(machine_mod.load(args.machine), args.machine, motors=args.motors)
+    print(equations_text(m, motors=args.motors))
+    return 0
+
+
+COMMANDS = {"info": cmd_info, "plan": cmd_plan, "machine": cmd_machine, "equations": cmd_equations}
 
 
 def main(argv: list[str] | None = None) -> int:

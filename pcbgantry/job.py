@@ -287,8 +287,20 @@ def summary(job: Job) -> dict:
     return s
 
 
-def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, bytes | str]]:
-    """Every file of OUTDIR, in memory: (name, content)."""
+def showcase_move(plan) -> int:
+    """The move whose profile profile.png shows: the longest one that accelerates and decelerates
+    (so the paper's three regions are there), else the longest."""
+    L = np.asarray(plan.length)
+    durs = plan.profile.phase_durations()
+    full = (durs[:, 0] > 0) & (durs[:, 4] > 0)
+    if full.any():
+        return int(np.flatnonzero(full)[np.argmax(L[full])])
+    return int(np.argmax(L))
+
+
+def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, object]]:
+    """Every file of OUTDIR: (name, content), content being text, bytes, or a writer taking the
+    path (large arrays are written by their own module, also atomically)."""
     from .outputs import csv_text, figure_png, json_text
     from .report.preview import preview_figure
 
@@ -302,15 +314,15 @@ def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, by
     if job.plan is not None and len(job.moves):
         from .report.profile_plot import profile_figure
 
-        L = job.plan.length if hasattr(job.plan, "length") else job.moves.length
-        fig = profile_figure(job.plan, int(np.argmax(L)), None)
+        fig = profile_figure(job.plan, showcase_move(job.plan), None)
         if fig is not None:
             files.append(("profile.png", figure_png(fig)))
     if job.trajectory is not None:
-        from .trajectory import npz_bytes, csv_string
+        from .trajectory import save_npz, to_csv
 
-        files.append(("trajectory.npz", npz_bytes(job.trajectory)))
+        traj = job.trajectory
+        files.append(("trajectory.npz", lambda path: save_npz(traj, path)))
         if csv_trajectory:
-            files.append(("trajectory.csv", csv_string(job.trajectory)))
+            files.append(("trajectory.csv", lambda path: to_csv(traj, path)))
     files.append(("summary.json", json_text(summary(job))))
     return files

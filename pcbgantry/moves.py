@@ -171,19 +171,6 @@ def arc_chord_counts(radius: np.ndarray, sweep: np.ndarray, tol: float) -> np.nd
     return np.maximum(np.nan_to_num(n, nan=1.0, posinf=MAX_ARC_CHORDS + 1), 1).astype(np.int64)
 
 
-def _arc_sweep(start: np.ndarray, end: np.ndarray, centre: np.ndarray, cw: np.ndarray) -> np.ndarray:
-    """Signed sweep angle (ccw positive) of each arc; a coincident start and end is a full circle."""
-    a0 = np.arctan2(start[:, 1] - centre[:, 1], start[:, 0] - centre[:, 0])
-    a1 = np.arctan2(end[:, 1] - centre[:, 1], end[:, 0] - centre[:, 0])
-    d = a1 - a0
-    ccw_sweep = np.mod(d, 2 * np.pi)
-    full = np.hypot(end[:, 0] - start[:, 0], end[:, 1] - start[:, 1]) < 1e-9
-    ccw_sweep = np.where(full | (ccw_sweep < 1e-12), 2 * np.pi, ccw_sweep)
-    cw_sweep = ccw_sweep - 2 * np.pi
-    cw_sweep = np.where(full | (cw_sweep > -1e-12), -2 * np.pi, cw_sweep)
-    return np.where(cw, cw_sweep, ccw_sweep)
-
-
 def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm: float | None = None) -> Moves:
     """A parsed G-code ``Program`` to moves in machine mm.
 
@@ -211,8 +198,8 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
     sweep = np.zeros(n)
     if is_arc.any():
         ia = np.flatnonzero(is_arc)
-        radius[ia] = np.hypot(s3[ia, 0] - centre[ia, 0], s3[ia, 1] - centre[ia, 1])
-        sweep[ia] = _arc_sweep(s3[ia], e3[ia], centre[ia], gk[ia] == ARC_CW)
+        radius[ia] = program.radius()[ia]
+        sweep[ia] = program.sweep()[ia]
         counts[ia] = arc_chord_counts(radius[ia], sweep[ia], tol)
         total_chords = int(counts[ia].sum())
         if total_chords > MAX_ARC_CHORDS:

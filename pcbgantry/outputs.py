@@ -65,12 +65,16 @@ def figure_png(fig) -> bytes:
     return buf.getvalue()
 
 
-def write_all(outdir: str | os.PathLike, files: Iterable[tuple[str, bytes | str]]) -> list[Path]:
-    """Write every (name, content) into ``outdir``, each atomically; returns the paths."""
+def write_all(outdir: str | os.PathLike, files: Iterable[tuple[str, object]]) -> list[Path]:
+    """Write every (name, content) into ``outdir``, each atomically; content is text, bytes or a
+    function that writes the path itself (atomically). Returns the paths."""
     out = []
     for name, content in files:
         p = Path(outdir) / name
-        if isinstance(content, str):
+        if callable(content):
+            p.parent.mkdir(parents=True, exist_ok=True)
+            content(p)
+        elif isinstance(content, str):
             write_text_atomic(p, content)
         else:
             write_bytes_atomic(p, content)

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Write the bundled sample board `samples/blinky/` (our own, public domain).
+"""Write the bundled samples `samples/blinky/` and `samples/gcode/` (our own, public domain).
 
 A 30 x 20 mm two-layer board: a two-pin header, a resistor and an LED with a ground pour. It is
 small enough to read and uses what real boards use: X2 file attributes, circle, rectangle,
@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 OUT = Path(__file__).resolve().parents[1] / "samples" / "blinky"
+GCODE = Path(__file__).resolve().parents[1] / "samples" / "gcode"
 
 
 def c(v: float) -> str:
@@ -198,11 +199,13 @@ def main() -> None:
         "blinky-B_Cu.gbr": bottom_copper(),
         "blinky-Edge_Cuts.gbr": outline(),
         "blinky-PTH.drl": drill(),
-        "blinky-isolation.ngc": isolation_gcode(),
     }
     for name, text in files.items():
         (OUT / name).write_text(text)
         print(f"wrote {OUT / name} ({len(text)} bytes)")
+    GCODE.mkdir(parents=True, exist_ok=True)
+    (GCODE / "blinky-isolation.ngc").write_text(isolation_gcode())
+    print(f"wrote {GCODE / 'blinky-isolation.ngc'}")
 
 
 if __name__ == "__main__":
