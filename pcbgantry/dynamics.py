@@ -1,0 +1,1096 @@
+"""The gantry's bond graphs, inverse and direct dynamics, and motor feasibility.
+
+Everything numeric here is read off the bond graph (pcbgantry.bondgraph), not typed in:
+
+- ``axis_graph`` builds one axis: the paper's Se(F) - 1 [I(m carried), R(v), Se(gravity) on Z]
+  (Figs. 2-4), or with its motor and transmission
+  Se(V) - 1_elec [R_w, I(L)] - GY(k_t) - 1_rot [I(J), R(b)] - TF(r) - 1_lin [I(m), R(v), Se(G)],
+  a stepper being current-driven: Sf(i) - 1_elec [...] (so its L is in derivative causality and
+  the source's effort is the voltage the driver must find).
+- ``axis_dynamics`` runs SCAP, folds the dependent inertias (E x' = A x + B u) and inverts the
+  model for the carriage velocity: every effort and flow becomes a row of coefficients on the jet
+  (q, q', q'', q''') plus the known inputs (gravity, Coulomb). M, V, G, J, r, b, k_t are read off
+  those rows; ``inverse_dynamics`` evaluates the rows per sample (vectorised numpy).
+- ``AxisSimulator`` / ``simulate``: direct dynamics with the exact zero-order hold of the graph's
+  linear model (augmented-matrix exponential, once per step size), a PID position loop for the
+  servo, and an open-loop stepper that loses steps when its load asks more than the pull-out
+  torque (the rotor's nonlinear detent torque is an input held over each sub-step).
+- ``check_feasibility``, ``motor_accel_limit``, ``axis_limits_from_motors``,
+  ``path_limits_from_motors``: required torque against available torque with a margin.
+
+Sign conventions (the paper's slips, design.md section 3): q3 is measured upward (Z up). The
+gravity effort source takes power from the 1-junction when the head rises (bond 1 -> Se, effort
+m3 g), so F3 = m3 q3'' + v3 q3' + m3 g. The paper's eq. 19 (- m3 g) and eq. 34 (G = m3 (0, 0, -g))
+measure q3 downward, its eq. 29 (M (q'' + g)) upward: we take the upward form. Eq. 29 also writes
+q' where V q' is meant (eq. 30 defines V), and eqs. 12/16 write the damper as v3 f4 / v3 q'
+where it is v3 q3'. Here every damper is R(v_i) on axis i's own 1-junction: e = v_i q_i'.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+import sympy as sp
+from scipy.linalg import expm
+
+from .bondgraph import (GY, TF, BondGraph, C, I, OneJunction, R, Se, Sf, ZeroJunction, assign_causality,
+                        inverse_model, numeric_model, symbolic_model)
+from .bondgraph.equations import InverseModel, LinearModel, collect_linear
+from .errors import InputError
+from .machine import Machine
+from .motors import available_torque
+
+# ------------------------------------------------------------------------------------------------
+# Parameters the machine does not carry yet (proposed Machine fields, see the module report)
+
+DEFAULT_MARGIN = 0.6  # required torque <= margin * available torque
+DEFAULT_BELT_STIFFNESS_N_M = 1.0e5  # GT2 6 mm belt span (proposed Transmission.stiffness_N_m)
+DEFAULT_SCREW_STIFFNESS_N_M = 1.0e7  # T8 screw and nut, axial (proposed Transmission.stiffness_N_m)
+SERVO_BANDWIDTH_HZ = 20.0  # position-loop natural frequency (proposed Motor.position_loop_hz)
+SERVO_DAMPING = 1.0  # position-loop damping ratio (proposed Motor.position_loop_damping)
+SERVO_INTEGRAL_FRACTION = 0.1  # K_i = fraction * K_p * omega_n (proposed Motor.position_loop_ki)
+SERVO_CURRENT_LOOP_HZ = 500.0  # PI current loop bandwidth (proposed Motor.current_loop_hz)
+SERVO_SUBSTEPS = 10  # current-loop updates per control period (10 kHz at a 1 ms cycle)
+STEPPER_EMF_DAMPING = 0.1  # fraction of the back-emf current K_m omega / R the chopper lets
+#   through: the electrical damping of a real driver (an ideal current source has none and the
+#   rotor then rings undamped on its detent spring). Proposed Motor.driver_damping.
+SERVO_FOLLOWING_ERROR_M = 2.0e-3  # statusword bit 13 above this (proposed Motor.following_error_mm)
+STEPPER_SUBSTEPS = 10  # sub-steps per control period for the stepper's nonlinear torque
+
+AXIS_NAMES = ("X", "Y", "Z")
+GRAVITY_AXIS = 2  # joint 3 (machine Z) works against gravity (design.md section 2)
+
+
+# ------------------------------------------------------------------------------------------------
+# Validation
+
+
+def validate_for_dynamics(machine: Machine, path: str | None = None, motors: bool = True) -> Machine:
+    """Check what the dynamics needs; raise InputError naming the key. Returns the machine."""
+    where = path or getattr(machine, "source", None) or "<machine>"
+
+    def num(v: Any, key: str, positive: bool = True) -> float:
+        if v is None or isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"{key} = {v!r}: a finite number is needed for the dynamics", where)
+        if positive and v <= 0:
+            raise InputError(f"{key} = {v}: must be positive for the dynamics", where)
+        if not positive and v < 0:
+            raise InputError(f"{key} = {v}: must not be negative", where)
+        return float(v)
+
+    if len(machine.axes) != 3:
+        raise InputError(f"the gantry has 3 axes, the machine lists {len(machine.axes)}", where)
+    num(machine.gravity_m_s2, "gravity_m_s2", positive=False)
+    for a in machine.axes:
+        k = f"axes.{a.name.lower()}."
+        num(a.link_mass_kg, k + "link_mass_kg")
+        num(a.viscous_Ns_m, k + "viscous_Ns_m", positive=False)
+        num(a.coulomb_N, k + "coulomb_N", positive=False)
+        if not motors:
+            continue
+        m, t = a.motor, a.transmission
+        if m is None:
+            raise InputError(f"{k}motor: missing (the motor model needs it)", where)
+        if t is None:
+            raise InputError(f"{k}transmission: missing (the motor model needs it)", where)
+        if m.kind not in ("stepper", "servo"):
+            raise InputError(f"{k}motor.kind = {m.kind!r}: 'stepper' or 'servo'", where)
+        for name in ("torque_constant_Nm_A", "rated_current_A", "winding_resistance_ohm",
+                     "winding_inductance_H", "supply_voltage_V"):
+            num(getattr(m, name, None), f"{k}motor.{name}")
+        num(getattr(m, "rotor_inertia_kg_m2", None), f"{k}motor.rotor_inertia_kg_m2", positive=False)
+        num(getattr(m, "rotor_viscous_Nm_s_rad", None), f"{k}motor.rotor_viscous_Nm_s_rad", positive=False)
+        if m.kind == "stepper":
+            num(getattr(m, "rotor_teeth", None), f"{k}motor.rotor_teeth")
+            num(getattr(m, "full_steps_per_rev", None), f"{k}motor.full_steps_per_rev")
+            num(getattr(m, "microsteps", None), f"{k}motor.microsteps")
+        num(getattr(t, "mm_per_rev", None), f"{k}transmission.mm_per_rev")
+    return machine
+
+
+# ------------------------------------------------------------------------------------------------
+# The graphs
+
+
+@dataclass
+class AxisGraph:
+    """One axis's bond graph with its parameter values and the names of the bonds of interest."""
+
+    graph: BondGraph
+    values: dict  # sympy symbol -> number, from the machine
+    index: int
+    motor: str  # "none" | "servo" | "stepper"
+    drive: str  # the drive source's name (F1, V1 or i1)
+    carriage: str  # bond into the carriage inertia (its flow is q')
+    force: str  # bond whose effort is the drive force on the carriage
+    torque: str | None = None  # bond whose effort is the motor torque (GY -> 1_rot)
+    current: str | None = None  # bond whose flow is the winding current (1_elec -> GY)
+    voltage: str | None = None  # bond whose effort is the terminal voltage (source -> 1_elec)
+    winding: str | None = None  # bond into R_w (copper loss e f)
+    gravity: str | None = None  # gravity source name
+    coulomb: str | None = None  # Coulomb source name
+    storage_order: list[str] = field(default_factory=list)
+
+
+def _sym(name: str) -> sp.Symbol:
+    return sp.Symbol(name, positive=True)
+
+
+def axis_graph(machine: Machine, i: int, motor: str | bool = False, compliance: bool = False,
+               coulomb: bool | None = None) -> AxisGraph:
+    """The bond graph of axis ``i`` (0, 1, 2).
+
+    ``motor``: False / "none" (the paper's graph), True (the machine's motor kind), "servo" or
+    "stepper". ``compliance`` adds the belt/screw as a C between the TF and the carriage.
+    ``coulomb``: an Se for Coulomb friction (default: when the machine's coulomb_N > 0).
+    """
+    n = i + 1
+    ax = machine.axes[i]
+    kind = "none" if motor in (False, None, "none") else (ax.motor.kind if motor is True else str(motor))
+    if kind not in ("none", "servo", "stepper"):
+        raise InputError(f"motor model {kind!r}: 'none', 'servo' or 'stepper'")
+    if coulomb is None:
+        coulomb = ax.coulomb_N > 0
+    ms = [_sym(f"m{k + 1}") for k in range(3)]
+    values: dict = {ms[k]: machine.axes[k].link_mass_kg for k in range(3)}
+    v, g = _sym(f"v{n}"), _sym("g")
+    values[v] = ax.viscous_Ns_m
+    values[g] = machine.gravity_m_s2
+    name = AXIS_NAMES[i]
+    G = BondGraph(f"axis {name} ({kind})")
+    lin = OneJunction(f"1_lin{n}")
+    carried = sum(ms[i:])  # X carries m1+m2+m3, Y m2+m3, Z m3 (eqs. 28, 23, 19)
+    ag = AxisGraph(G, values, i, kind, drive="", carriage=f"carriage{n}", force="")
+    if kind == "none":
+        G.connect(Se(f"F{n}"), lin, name=f"drive{n}")
+        ag.drive, ag.force = f"F{n}", f"drive{n}"
+    else:
+        mo, tr = ax.motor, ax.transmission
+        Rw, L, kt, J, b, r = (_sym(f"R{n}"), _sym(f"L{n}"), _sym(f"k_t{n}"), _sym(f"J{n}"),
+                              _sym(f"b{n}"), _sym(f"r{n}"))
+        values.update({Rw: mo.winding_resistance_ohm, L: mo.winding_inductance_H,
+                       kt: mo.torque_constant_Nm_A, J: mo.rotor_inertia_kg_m2,
+                       b: mo.rotor_viscous_Nm_s_rad, r: tr.radius_m})
+        elec, rot = OneJunction(f"1_elec{n}"), OneJunction(f"1_rot{n}")
+        if kind == "servo":
+            G.connect(Se(f"V{n}"), elec, name=f"supply{n}")
+            ag.drive = f"V{n}"
+        else:  # current-driven stepper: the driver is a flow source
+            G.connect(Sf(f"i{n}"), elec, name=f"supply{n}")
+            ag.drive = f"i{n}"
+        G.connect(elec, R(f"Rw{n}", Rw), name=f"winding{n}")
+        G.connect(elec, I(f"L{name}", L), name=f"inductance{n}")
+        G.connect(elec, GY(f"GY{n}", kt), name=f"gy_in{n}")
+        G.connect(f"GY{n}", rot, name=f"gy_out{n}")
+        G.connect(rot, I(f"J{name}", J), name=f"rotor{n}")
+        G.connect(rot, R(f"b{n}", b), name=f"bearing{n}")
+        G.connect(rot, TF(f"TF{n}", r), name=f"tf_in{n}")
+        if compliance:
+            k_s = DEFAULT_BELT_STIFFNESS_N_M if tr.kind == "belt" else DEFAULT_SCREW_STIFFNESS_N_M
+            cs = _sym(f"c{n}")
+            values[cs] = 1.0 / k_s
+            j0 = ZeroJunction(f"0_belt{n}")
+            G.connect(f"TF{n}", j0, name=f"tf_out{n}")
+            G.connect(j0, C(f"belt{name}", cs), name=f"belt{n}")
+            G.connect(j0, lin, name=f"belt_out{n}")
+            ag.force = f"belt_out{n}"
+        else:
+            G.connect(f"TF{n}", lin, name=f"tf_out{n}")
+            ag.force = f"tf_out{n}"
+        ag.torque, ag.current, ag.voltage, ag.winding = f"gy_out{n}", f"gy_in{n}", f"supply{n}", f"winding{n}"
+        ag.storage_order = [f"L{name}", f"J{name}"]  # the rotor keeps the state; the carriage folds in
+    G.connect(lin, I(name, carried), name=ag.carriage)
+    G.connect(lin, R(f"v{n}", v), name=f"damper{n}")  # e = v_n q_n' (not v3 f4 / v3 q', eqs. 12/16)
+    if i == GRAVITY_AXIS:
+        # Z up: gravity takes power as the head rises (bond 1 -> Se), effort m3 g. The paper's
+        # eq. 13 adds e2 = G = m3 g into the junction, which is q3 measured downward (eq. 19).
+        G.connect(lin, Se(f"G{n}", ms[2] * g), name=f"gravity{n}")
+        ag.gravity = f"G{n}"
+    if coulomb:
+        fc = _sym(f"F_c{n}")
+        values[fc] = ax.coulomb_N
+        G.connect(lin, Se(f"Fc{n}", fc * sp.Symbol(f"sgn(q{n}')")), name=f"coulomb{n}")
+        ag.coulomb = f"Fc{n}"
+    return ag
+
+
+# ------------------------------------------------------------------------------------------------
+# The derived model of one axis
+
+
+@dataclass
+class AxisDynamics:
+    """An axis's derived model: the folded state equations and the inverse rows.
+
+    Rows are coefficient vectors on ``basis`` = (q, q', q'', q''', q'''', known inputs...); the
+    constants below are read off them: F = M q'' + V q' + G + F_c sign(q'), and with a motor
+    tau = r F + J q''/r + b q'/r, omega = q'/r, i = tau/k_t.
+    """
+
+    axis: AxisGraph
+    model: LinearModel
+    inverse: InverseModel
+    rows: dict[str, np.ndarray]
+    known_values: dict[str, float]  # per known source: its value (gravity) or magnitude (Coulomb)
+    M: float
+    V: float
+    G: float
+    Fc: float
+    r: float = math.nan
+    J: float = math.nan
+    b: float = math.nan
+    k_t: float = math.nan
+    R_w: float = math.nan
+
+    @property
+    def motor(self) -> str:
+        return self.axis.motor
+
+    def const(self, row: np.ndarray) -> float:
+        """The constant part of a row: gravity's coefficient times m3 g."""
+        inv = self.inverse
+        out = 0.0
+        for k, name in enumerate(inv.known):
+            if name == self.axis.gravity:
+                out += row[len(inv.basis) - len(inv.known) + k] * self.known_values[name]
+        return out
+
+    def coulomb_coef(self, row: np.ndarray) -> float:
+        """The coefficient of sign(q') in a row (Coulomb friction)."""
+        inv = self.inverse
+        for k, name in enumerate(inv.known):
+            if name == self.axis.coulomb:
+                return row[len(inv.basis) - len(inv.known) + k] * self.known_values[name]
+        return 0.0
+
+
+def _coef(row: np.ndarray, j: int) -> float:
+    v = float(row[j])
+    return 0.0 if abs(v) < 1e-300 else v
+
+
+@functools.lru_cache(maxsize=64)
+def _axis_dynamics_cached(machine: Machine, i: int, motor: str) -> AxisDynamics:
+    ag = axis_graph(machine, i, motor)
+    rep = assign_causality(ag.graph, ag.storage_order)
+    model = numeric_model(ag.graph, ag.values, report=rep)
+    inv = inverse_model(model, (ag.carriage, "f"), [ag.drive])
+    rows = {"force": inv.coefficients(ag.force, "e"), "velocity": inv.coefficients(ag.carriage, "f")}
+    if ag.motor != "none":
+        rows["torque"] = inv.coefficients(ag.torque, "e")
+        rows["omega"] = inv.coefficients(ag.torque, "f")
+        rows["current"] = inv.coefficients(ag.current, "f")
+        rows["voltage"] = inv.coefficients(ag.voltage, "e")
+    for k, row in rows.items():
+        if abs(row[4]) > 1e-9 * max(1.0, np.abs(row).max()):
+            raise InputError(f"axis {AXIS_NAMES[i]}: the {k} needs q'''' (not sampled)")
+    known_values = {}
+    for name in inv.known:
+        if name == ag.gravity:
+            known_values[name] = ag.graph[name].numeric(ag.values)
+        elif name == ag.coulomb:
+            known_values[name] = machine.axes[i].coulomb_N
+        else:
+            raise InputError(f"axis {AXIS_NAMES[i]}: unknown known input {name}")
+    ad = AxisDynamics(ag, model, inv, rows, known_values, M=0.0, V=0.0, G=0.0, Fc=0.0)
+    f = rows["force"]
+    ad.M, ad.V, ad.G, ad.Fc = _coef(f, 2), _coef(f, 1), ad.const(f), ad.coulomb_coef(f)
+    if ag.motor != "none":
+        ad.r = 1.0 / _coef(rows["omega"], 1)  # omega = q' / r
+        tq = rows["torque"]
+        ad.J = ad.r * (_coef(tq, 2) - ad.r * ad.M)  # tau_q'' = r M + J / r
+        ad.b = ad.r * (_coef(tq, 1) - ad.r * ad.V)  # tau_q'  = r V + b / r
+        ad.k_t = _coef(tq, 2) / _coef(rows["current"], 2)  # i = tau / k_t
+        ad.R_w = ag.graph[f"Rw{i + 1}"].numeric(ag.values)
+    return ad
+
+
+def axis_dynamics(machine: Machine, i: int, motor: str | bool = True) -> AxisDynamics:
+    """The derived model of axis ``i`` (cached per machine): ``motor`` True = the machine's kind."""
+    kind = "none" if motor in (False, None, "none") else (machine.axes[i].motor.kind if motor is True else motor)
+    return _axis_dynamics_cached(machine, i, kind)
+
+
+def gantry_matrices(machine: Machine) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """M, V (3x3 diagonal) and G (3,) of F = M q'' + V q' + G, read off the paper's graphs."""
+    ads = [axis_dynamics(machine, i, False) for i in range(3)]
+    return (np.diag([a.M for a in ads]), np.diag([a.V for a in ads]), np.array([a.G for a in ads]))
+
+
+# ------------------------------------------------------------------------------------------------
+# Inverse dynamics
+
+
+@dataclass
+class Loads:
+    """Per-sample loads, arrays of shape (n, 3) (axes X, Y, Z) in SI; None without motors."""
+
+    t: np.ndarray
+    qd: np.ndarray
+    force_N: np.ndarray
+    power_mech_W: np.ndarray
+    torque_Nm: np.ndarray | None = None
+    omega_rad_s: np.ndarray | None = None
+    current_A: np.ndarray | None = None
+    voltage_V: np.ndarray | None = None
+    power_elec_W: np.ndarray | None = None
+    copper_loss_W: np.ndarray | None = None
+    axes: tuple[str, ...] = AXIS_NAMES
+    motor_kinds: tuple[str, ...] = ("none", "none", "none")
+
+    @property
+    def motors(self) -> bool:
+        return self.torque_Nm is not None
+
+    def summary(self) -> list[dict[str, float]]:
+        """Per axis: peaks, RMS (time-weighted) and energies (trapezoid, signed and absolute)."""
+        t = self.t
+        T = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+
+        def integ(y):
+            return np.trapezoid(y, t, axis=0) if len(t) > 1 else np.zeros(y.shape[1])
+
+        def rms(y):
+            return np.sqrt(integ(y * y) / T) if T > 0 else np.sqrt(np.mean(y * y, axis=0))
+
+        def peak(y):
+            return np.abs(y).max(axis=0) if len(y) else np.zeros(3)
+
+        out: dict[str, np.ndarray] = {
+            "peak_force_N": peak(self.force_N), "rms_force_N": rms(self.force_N),
+            "peak_power_W": peak(self.power_mech_W),
+            "energy_mech_J": integ(self.power_mech_W), "energy_mech_abs_J": integ(np.abs(self.power_mech_W)),
+        }
+        if self.motors:
+            out.update({
+                "peak_torque_Nm": peak(self.torque_Nm), "rms_torque_Nm": rms(self.torque_Nm),
+                "peak_current_A": peak(self.current_A), "rms_current_A": rms(self.current_A),
+                "peak_voltage_V": peak(self.voltage_V), "peak_speed_rad_s": peak(self.omega_rad_s),
+                "peak_power_elec_W": peak(self.power_elec_W),
+                "energy_elec_J": integ(self.power_elec_W), "energy_elec_abs_J": integ(np.abs(self.power_elec_W)),
+                "copper_loss_J": integ(self.copper_loss_W),
+            })
+        return [dict(axis=self.axes[k], motor=self.motor_kinds[k], **{key: float(v[k]) for key, v in out.items()})
+                for k in range(3)]
+
+
+def _as_n3(a, name: str, n: int | None = None) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 3 or (n is not None and arr.shape[0] != n):
+        raise ValueError(f"{name}: expected shape (n, 3), got {arr.shape}")
+    return arr
+
+
+_ROW_KEYS_MOTOR = ("force", "torque", "current", "voltage", "omega")
+_CHUNK = 16384  # samples per block: the block's arrays stay in cache
+
+
+def _row_table(ads: list[AxisDynamics], keys: Sequence[str]) -> np.ndarray:
+    """(axes, outputs, 5) coefficients on (q', q'', q''', 1, sign q'), read off the graph rows."""
+    tab = np.zeros((len(ads), len(keys), 5))
+    for a, ad in enumerate(ads):
+        for k, key in enumerate(keys):
+            row = ad.rows[key]
+            tab[a, k] = (_coef(row, 1), _coef(row, 2), _coef(row, 3), ad.const(row), ad.coulomb_coef(row))
+    return tab
+
+
+def _evaluate(tab: np.ndarray, qd: np.ndarray, qdd: np.ndarray, qddd: np.ndarray | None,
+              out: np.ndarray, Rw: np.ndarray | None) -> None:
+    """out[k, a, :] = row k of axis a on the jet, in cache-sized blocks (transposed layout:
+    each axis's samples contiguous, so every operation is a scalar multiply-add on a block).
+    out[nk] gets the mechanical power F q'; with motors out[nk+1], out[nk+2] get V i and R i^2."""
+    n = qd.shape[0]
+    nk = tab.shape[1]
+    coulomb = bool(tab[:, :, 4].any())
+    tmp = np.empty(_CHUNK)
+    for s0 in range(0, n, _CHUNK):
+        s1 = min(n, s0 + _CHUNK)
+        t_ = tmp[:s1 - s0]
+        jet = [np.ascontiguousarray(qd[s0:s1].T), np.ascontiguousarray(qdd[s0:s1].T),
+               None if qddd is None else np.ascontiguousarray(qddd[s0:s1].T)]
+        sg = np.sign(jet[0]) if coulomb else None
+        for a in range(tab.shape[0]):
+            for k in range(nk):
+                o = out[k, a, s0:s1]
+                c = tab[a, k]
+                first = True
+                for j in range(3):
+                    if c[j] == 0.0 or jet[j] is None:
+                        continue
+                    if first:
+                        np.multiply(jet[j][a], c[j], out=o)
+                        first = False
+                    else:
+                        np.multiply(jet[j][a], c[j], out=t_)
+                        o += t_
+                if first:
+                    o.fill(0.0)
+                if c[3] != 0.0:
+                    o += c[3]
+                if c[4] != 0.0:
+                    np.multiply(sg[a], c[4], out=t_)
+                    o += t_
+            np.multiply(out[0, a, s0:s1], jet[0][a], out=out[nk, a, s0:s1])
+            if Rw is not None:
+                i_ = out[2, a, s0:s1]
+                np.multiply(out[3, a, s0:s1], i_, out=out[nk + 1, a, s0:s1])
+                np.multiply(i_, i_, out=out[nk + 2, a, s0:s1])
+                out[nk + 2, a, s0:s1] *= Rw[a]
+
+
+def inverse_dynamics(machine: Machine, t, qd, qdd, qddd=None, motors: bool | str = True) -> Loads:
+    """Loads along a sampled trajectory (arrays (n, 3) in SI; t (n,)).
+
+    Force F = M q'' + V q' + G (+ F_c sign q'); with motors the torque tau = r F + J q''/r + b q'/r,
+    current i = tau / k_t, voltage V = R i + L di/dt + k_e omega (L di/dt from the jerk q'''), all
+    as rows of the graph's inverse model. Powers: mechanical F q', electrical V i, copper R i^2.
+    """
+    t = np.asarray(t, dtype=float)
+    n = t.shape[0]
+    qd = _as_n3(qd, "qd", n)
+    qdd = _as_n3(qdd, "qdd", n)
+    with_motors = motors not in (False, None, "none")
+    if with_motors and qddd is None:
+        raise ValueError("inverse dynamics with motors needs the jerk q''' (L di/dt)")
+    if qddd is not None:
+        qddd = _as_n3(qddd, "qddd", n)
+    ads = [axis_dynamics(machine, i, motors if with_motors else False) for i in range(3)]
+    keys = _ROW_KEYS_MOTOR if with_motors else ("force",)
+    tab = _row_table(ads, keys)
+    nk = len(keys)
+    out = np.empty((nk + (3 if with_motors else 1), 3, n))
+    Rw = np.array([a.R_w for a in ads]) if with_motors else None
+    _evaluate(tab, qd, qdd, qddd, out, Rw)
+    # (n, 3) views of the (output, axis, sample) block: each axis's samples stay contiguous
+    loads = Loads(t, qd, out[0].T, out[nk].T, motor_kinds=tuple(a.motor for a in ads))
+    if with_motors:
+        loads.torque_Nm, loads.current_A, loads.voltage_V, loads.omega_rad_s = (
+            out[1].T, out[2].T, out[3].T, out[4].T)
+        loads.power_elec_W, loads.copper_loss_W = out[nk + 1].T, out[nk + 2].T
+    return loads
+
+
+# ------------------------------------------------------------------------------------------------
+# Symbolic equations for display (the paper derived its equations with Maple)
+
+
+def _pretty(e) -> str:
+    return sp.sstr(e)
+
+
+def equations_text(machine: Machine, motors: bool = False) -> str:
+    """The derived equations of motion, per axis: the graph, SCAP's report, the state equations
+    (E x' = A x + B u, dependent inertias folded) and the inverse form F = M q'' + V q' + G."""
+    validate_for_dynamics(machine, motors=motors)
+    out = ["Equations of motion derived from the bond graphs (sympy).",
+           "Z is up: F3 = m3 q3'' + v3 q3' + m3 g (the paper's eq. 19 has -m3 g: q3 measured down).", ""]
+    for i in range(3):
+        n = i + 1
+        ag = axis_graph(machine, i, True if motors else False)
+        rep = assign_causality(ag.graph, ag.storage_order)
+        sm = symbolic_model(ag.graph, report=rep)
+        paper = ("eq. 28", "eq. 23", "eq. 19, Z up")[i]
+        out.append(f"== axis {AXIS_NAMES[i]} (joint {n}, {ag.graph.name}; the paper's {paper}) ==")
+        for b in ag.graph.bonds:
+            out.append(f"  bond {b.name}: {b.tail.kind}({b.tail.name}) -> {b.head.kind}({b.head.name}), "
+                       f"effort set by {b.effort_by.name}")
+        out.append("  causality: " + str(rep).replace("\n", "; "))
+        out.append("  state equations:")
+        for eq in sm.equations():
+            out.append(f"    {_pretty(eq.lhs)} = {_pretty(eq.rhs)}")
+        inv = inverse_model(sm, (ag.carriage, "f"), [ag.drive])
+        q = [sp.Symbol(f"q{n}"), sp.Symbol(f"q{n}'"), sp.Symbol(f"q{n}''"), sp.Symbol(f"q{n}'''"),
+             sp.Symbol(f"q{n}''''")]
+        known = {}
+        for name in inv.known:
+            known[name] = ag.graph[name].symbol
+        expr = lambda row: collect_linear(inv.expression(row, q, known), q[1:])  # noqa: E731
+        out.append("  inverse dynamics:")
+        out.append(f"    F{n} = {_pretty(expr(inv.coefficients(ag.force, 'e')))}")
+        if ag.motor != "none":
+            out.append(f"    tau{n} = {_pretty(expr(inv.coefficients(ag.torque, 'e')))}")
+            out.append(f"    i{n} = {_pretty(expr(inv.coefficients(ag.current, 'f')))}")
+            out.append(f"    V{n} = {_pretty(expr(inv.coefficients(ag.voltage, 'e')))}")
+        ad = axis_dynamics(machine, i, True if motors else False)
+        nums = f"    numbers: M = {ad.M:.6g} kg, V = {ad.V:.6g} N s/m, G = {ad.G:.6g} N"
+        if ag.motor != "none":
+            nums += (f", r = {ad.r * 1e3:.6g} mm/rad, J = {ad.J:.6g} kg m^2, b = {ad.b:.6g} N m s/rad, "
+                     f"k_t = {ad.k_t:.6g} N m/A, J + m r^2 = {ad.J + ad.M * ad.r ** 2:.6g} kg m^2")
+        out.append(nums)
+        out.append("")
+    return "\n".join(out)
+
+
+# ------------------------------------------------------------------------------------------------
+# Direct dynamics
+
+
+def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact hold discretisation of x' = A x + B u by one augmented matrix exponential.
+
+    Returns (Phi, Gamma1, Gamma2) with Phi = e^{A h}, Gamma1 = int_0^h e^{A s} ds B and
+    Gamma2 = int_0^h e^{A s} (h - s) ds B. Zero-order hold: x+ = Phi x + Gamma1 u_k.
+    First-order hold: x+ = Phi x + Gamma1 u_k + Gamma2 (u_{k+1} - u_k) / h.
+    """
+    n, m = B.shape
+    Mx = np.zeros((n + 2 * m, n + 2 * m))
+    Mx[:n, :n] = A * dt
+    Mx[:n, n:n + m] = B * dt
+    Mx[n:n + m, n + m:] = np.eye(m) * dt
+    P = expm(Mx)
+    return P[:n, :n], P[:n, n:n + m], P[:n, n + m:]
+
+
+@dataclass
+class PlantModel:
+    """An axis's linear model with the carriage position appended as the last state:
+    s = (graph states..., q); s' = Ac s + Bc u; outputs y = Cy s + Dy u (rows: velocity, torque,
+    current, omega)."""
+
+    ad: AxisDynamics
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Cy: dict[str, np.ndarray]
+    Dy: dict[str, np.ndarray]
+
+
+def plant_model(machine: Machine, i: int, motor: str | bool) -> PlantModel:
+    ad = axis_dynamics(machine, i, motor)
+    m = ad.model
+    Ae, Be = _explicit_ignoring_input_rates(m)
+    nx, nu = Be.shape
+    Ac = np.zeros((nx + 1, nx + 1))
+    Bc = np.zeros((nx + 1, nu))
+    Ac[:nx, :nx], Bc[:nx] = Ae, Be
+    Cy, Dy = {}, {}
+
+    def out(bond, var):
+        zx, zu, zdx, _ = m.row(bond, var)  # z = Zx x + Zu u + Zdx x' (input rates held: 0)
+        return np.append(zx + zdx @ Ae, 0.0), zu + zdx @ Be
+
+    Cy["velocity"], Dy["velocity"] = out(ad.axis.carriage, "f")
+    Ac[nx], Bc[nx] = Cy["velocity"], Dy["velocity"]
+    Cy["force"], Dy["force"] = out(ad.axis.force, "e")
+    if ad.motor != "none":
+        for key, (bond, var) in {"torque": (ad.axis.torque, "e"), "omega": (ad.axis.torque, "f"),
+                                 "current": (ad.axis.current, "f"), "voltage": (ad.axis.voltage, "e")}.items():
+            Cy[key], Dy[key] = out(bond, var)
+    return PlantModel(ad, Ac, Bc, Cy, Dy)
+
+
+def _explicit_ignoring_input_rates(m: LinearModel) -> tuple[np.ndarray, np.ndarray]:
+    """x' = E^-1 (A x + B u): with inputs held over a step their rates (B1 u') vanish inside it.
+    (Only the current-driven stepper has B1 != 0, through its L, which carries no state.)"""
+    return np.linalg.solve(m.E, m.A), np.linalg.solve(m.E, m.B)
+
+
+class StepResult(NamedTuple):
+    """One control period's outcome; a tuple too: (position, velocity, torque, current, fault, lost)."""
+
+    position_m: float
+    velocity_m_s: float
+    torque_Nm: float
+    current_A: float
+    fault: bool
+    lost_steps: int
+
+
+def _input_vector(pm: PlantModel, drive, qd) -> np.ndarray:
+    """The input vector (drive, known...) in the model's source order; Coulomb from sign(q')."""
+    ad = pm.ad
+    names = [s.name for s in ad.model.inputs]
+    u = np.zeros(len(names))
+    for j, nme in enumerate(names):
+        if nme == ad.axis.drive:
+            u[j] = drive
+        elif nme == ad.axis.gravity:
+            u[j] = ad.known_values[nme]
+        elif nme == ad.axis.coulomb:
+            u[j] = ad.known_values[nme] * np.sign(qd)
+    return u
+
+
+def simulate_open_loop(machine: Machine, i: int, t, drive, motor: str | bool = False, q0: float = 0.0,
+                       qd0: float = 0.0, qdd0: float = 0.0, hold: str = "foh") -> dict[str, np.ndarray]:
+    """Direct dynamics of axis ``i`` driven by a sampled input (force F, or voltage V / current i
+    with a motor) on a uniform time grid: exact hold discretisation (``'zoh'`` or ``'foh'``).
+    Returns q, qd and the other outputs per sample. Coulomb friction is held per step."""
+    t = np.asarray(t, dtype=float)
+    drive = np.asarray(drive, dtype=float)
+    dt = float(t[1] - t[0])
+    if not np.allclose(np.diff(t), dt, rtol=1e-9, atol=1e-15):
+        raise ValueError("simulate_open_loop needs a uniform time grid")
+    pm = plant_model(machine, i, motor)
+    Phi, G1, G2 = discretize(pm.Ac, pm.Bc, dt)
+    nx = pm.Ac.shape[0] - 1
+    s = np.zeros(nx + 1)
+    s[:nx] = initial_state(pm.ad, qd0, qdd0)
+    s[nx] = q0
+    n = len(t)
+    S = np.zeros((n, nx + 1))
+    S[0] = s
+    U = np.array([_input_vector(pm, drive[k], 0.0) for k in range(n)])
+    cidx = [j for j, s_ in enumerate(pm.ad.model.inputs) if s_.name == pm.ad.axis.coulomb]
+    for k in range(n - 1):
+        if cidx:
+            v = pm.Cy["velocity"] @ s + pm.Dy["velocity"] @ U[k]
+            U[k, cidx] = pm.ad.known_values[pm.ad.axis.coulomb] * np.sign(v)
+            U[k + 1, cidx] = U[k, cidx]
+        if hold == "foh":
+            s = Phi @ s + G1 @ U[k] + G2 @ (U[k + 1] - U[k]) / dt
+        else:
+            s = Phi @ s + G1 @ U[k]
+        S[k + 1] = s
+    out = {"t": t, "q": S[:, nx]}
+    for key in pm.Cy:
+        out[key] = S @ pm.Cy[key] + U @ pm.Dy[key]
+    out["qd"] = out.pop("velocity")
+    return out
+
+
+def initial_state(ad: AxisDynamics, qd0: float = 0.0, qdd0: float = 0.0) -> np.ndarray:
+    """The graph states consistent with a velocity and acceleration (the inverse model's state
+    rows on the jet; gravity held by the winding current on Z), Coulomb by sign(qd0)."""
+    inv = ad.inverse
+    b = np.zeros(len(inv.basis))
+    b[1], b[2] = qd0, qdd0
+    nj = len(inv.basis) - len(inv.known)
+    for k, name in enumerate(inv.known):
+        b[nj + k] = ad.known_values[name] * (np.sign(qd0) if name == ad.axis.coulomb else 1.0)
+    return inv.X @ b
+
+
+class _Bank:
+    """A bank of axes of one motor model, stepped together (vectorised across axes)."""
+
+    def __init__(self, machine: Machine, axes: Sequence[int], motor_model: str, dt: float,
+                 gains: dict | None = None, substeps: int | None = None):
+        validate_for_dynamics(machine, motors=motor_model != "force")
+        self.machine, self.axes, self.kind, self.dt = machine, list(axes), motor_model, float(dt)
+        if motor_model not in ("servo", "stepper", "force"):
+            raise InputError(f"motor model {motor_model!r}: 'servo', 'stepper' or 'force'")
+        model_kind = "none" if motor_model == "force" else motor_model
+        self.pms = [plant_model(machine, i, model_kind) for i in self.axes]
+        self.k = len(self.axes)
+        self.substeps = substeps or {"stepper": STEPPER_SUBSTEPS, "servo": SERVO_SUBSTEPS}.get(motor_model, 1)
+        h = self.dt / self.substeps
+        disc = [discretize(pm.Ac, pm.Bc, h) for pm in self.pms]
+        self.Phi = np.stack([d[0] for d in disc])
+        self.nu = max(d[1].shape[1] for d in disc)  # axes differ in inputs (gravity on Z): pad
+        pad = lambda a: np.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, self.nu - a.shape[-1])])  # noqa: E731
+        self.G1 = np.stack([pad(d[1]) for d in disc])
+        self.ns = self.Phi.shape[1]
+        self.names = [[s.name for s in pm.ad.model.inputs] for pm in self.pms]
+        self.drive_j = [nm.index(pm.ad.axis.drive) for nm, pm in zip(self.names, self.pms)]
+        self.u_const = np.zeros((self.k, self.nu))
+        self.coul_j, self.coul_mag = [], np.zeros(self.k)
+        for a, (nm, pm) in enumerate(zip(self.names, self.pms)):
+            ad = pm.ad
+            for j, n_ in enumerate(nm):
+                if n_ == ad.axis.gravity:
+                    self.u_const[a, j] = ad.known_values[n_]
+                if n_ == ad.axis.coulomb:
+                    self.coul_j.append((a, j))
+                    self.coul_mag[a] = ad.known_values[n_]
+        self.Cv = np.stack([pm.Cy["velocity"] for pm in self.pms])
+        self.Dv = np.stack([pad(pm.Dy["velocity"]) for pm in self.pms])
+        key = "torque" if model_kind != "none" else "force"
+        self.Ct = np.stack([pm.Cy[key] for pm in self.pms])
+        self.Dt = np.stack([pad(pm.Dy[key]) for pm in self.pms])
+        self.Ci = np.stack([pm.Cy.get("current", np.zeros(self.ns)) for pm in self.pms])
+        self.Co = np.stack([pm.Cy.get("omega", np.zeros(self.ns)) for pm in self.pms])
+        self.Do = np.stack([pad(pm.Dy.get("omega", np.zeros(self.nu))) for pm in self.pms])
+        self.i_rated = np.array([machine.axes[i].motor.rated_current_A for i in self.axes])
+        self.v_supply = np.array([machine.axes[i].motor.supply_voltage_V for i in self.axes])
+        self.Di = np.stack([pad(pm.Dy.get("current", np.zeros(self.nu))) for pm in self.pms])
+        ads = [pm.ad for pm in self.pms]
+        self.ads = ads
+        self.gains = self._gains(gains)
+        self.h = h
+        if self.kind == "servo":
+            self._servo_maps()
+            self.ff_rows = np.array([(_coef(ad.rows["current"], 1), _coef(ad.rows["current"], 2),
+                                      ad.const(ad.rows["current"]), ad.coulomb_coef(ad.rows["current"]))
+                                     for ad in self.ads])
+        self.reset(np.zeros(self.k))
+
+    # -- controller design from the graph's inverse rows -------------------------------------
+
+    def _gains(self, gains: dict | None) -> dict[str, np.ndarray]:
+        g = dict(gains or {})
+        if self.kind != "servo":
+            return {k: np.asarray(v, dtype=float) for k, v in g.items()}
+        # Cascade, as servo drives are built: a PI current loop at the sub-step rate, a PID
+        # position loop at the control period giving the current reference. With the current
+        # loop ideal, the graph's current row i = c1 q' + c2 q'' + const is the plant:
+        # c2 s^3 + (c1 + kd) s^2 + kp s + ki = c2 (s + w)^3 places three poles at -w.
+        c1 = np.array([_coef(ad.rows["current"], 1) for ad in self.ads])
+        c2 = np.array([_coef(ad.rows["current"], 2) for ad in self.ads])
+        w = 2 * math.pi * g.get("bandwidth_hz", SERVO_BANDWIDTH_HZ)
+        kp = np.asarray(g.get("kp", 3 * c2 * w * w), dtype=float) * np.ones(self.k)
+        kd = np.asarray(g.get("kd", np.maximum(3 * c2 * w - c1, 0.0)), dtype=float) * np.ones(self.k)
+        ki = np.asarray(g.get("ki", c2 * w ** 3), dtype=float) * np.ones(self.k)
+        # current loop: L di/dt + R i = V - k_e omega; PI with its zero on the winding pole
+        # (kpi = L wc, kii = R wc) gives a first-order current response at wc; k_e omega fed forward
+        wc = 2 * math.pi * g.get("current_loop_hz", SERVO_CURRENT_LOOP_HZ)
+        Lw = np.array([ad.axis.graph[f"L{AXIS_NAMES[ad.axis.index]}"].numeric(ad.axis.values) for ad in self.ads])
+        Rw = np.array([ad.R_w for ad in self.ads])
+        ke = np.array([ad.k_t for ad in self.ads])
+        ff = float(g.get("feedforward", 1.0))
+        return {"kp": kp, "kd": kd, "ki": ki, "ff": np.full(self.k, ff), "kpi": Lw * wc, "kii": Rw * wc,
+                "ke": ke}
+
+    # -- servo: the sub-step loop as one linear map per control period ------------------------
+
+    def _servo_substep(self, a: int, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """One current-loop sub-step of axis ``a`` without saturation: z = (s, i_int),
+        w = (i_ref, inputs with the drive entry unused). Returns (z', V)."""
+        g = self.gains
+        ns = self.ns
+        s, ii = z[:ns], z[ns]
+        u = w[1:].copy()
+        u[self.drive_j[a]] = 0.0
+        e = w[0] - self.Ci[a] @ s - self.Di[a] @ u
+        ii = ii + e * self.h
+        V = g["kpi"][a] * e + g["kii"][a] * ii + g["ke"][a] * (self.Co[a] @ s + self.Do[a] @ u)
+        u[self.drive_j[a]] = V
+        s = self.Phi[a] @ s + self.G1[a] @ u
+        return np.append(s, ii), V
+
+    def _servo_maps(self) -> None:
+        N, nz, nw = self.substeps, self.ns + 1, self.nu + 1
+        self.AN = np.zeros((self.k, nz, nz))
+        self.BN = np.zeros((self.k, nz, nw))
+        self.VK = np.zeros((self.k, N, nz))
+        self.VL = np.zeros((self.k, N, nw))
+        for a in range(self.k):
+            # the sub-step is linear in (z, w): its matrices from unit vectors
+            A1 = np.zeros((nz, nz)); B1 = np.zeros((nz, nw)); cA = np.zeros(nz); cB = np.zeros(nw)
+            for j in range(nz):
+                A1[:, j], cA[j] = self._servo_substep(a, np.eye(nz)[j], np.zeros(nw))
+            for j in range(nw):
+                B1[:, j], cB[j] = self._servo_substep(a, np.zeros(nz), np.eye(nw)[j])
+            Ak, Bk = np.eye(nz), np.zeros((nz, nw))  # z_j = Ak z0 + Bk w
+            for j in range(N):
+                self.VK[a, j], self.VL[a, j] = cA @ Ak, cA @ Bk + cB  # V at sub-step j
+                Ak, Bk = A1 @ Ak, A1 @ Bk + B1
+            self.AN[a], self.BN[a] = Ak, Bk
+
+    def reset(self, position_m) -> None:
+        p = np.asarray(position_m, dtype=float) * np.ones(self.k)
+        self.s = np.zeros((self.k, self.ns))
+        if self.kind == "servo":  # start in equilibrium (the winding holds gravity on Z)
+            for a, ad in enumerate(self.ads):
+                self.s[a, :-1] = initial_state(ad)
+        self.s[:, -1] = p
+        self.integral = np.zeros(self.k)
+        self.i_integral = np.zeros(self.k)
+        if self.kind == "servo":  # the current integrator holds the equilibrium voltage
+            cur = np.einsum("ks,ks->k", self.Ci, self.s) + np.einsum("ku,ku->k", self.Di, self.u_const)
+            self.i_integral = cur * np.array([ad.R_w for ad in self.ads]) / self.gains["kii"]
+        self.prev_target = p.copy()
+        self.prev_vref = np.zeros(self.k)
+        self.prev_aref = np.zeros(self.k)
+        self.u = self.u_const.copy()
+        self.lost = np.zeros(self.k, dtype=int)
+        self.fault = np.zeros(self.k, dtype=bool)
+        if self.kind == "stepper":
+            self.r = np.array([ad.r for ad in self.ads])
+            self.theta_cmd = p / self.r
+            self.theta0 = self.theta_cmd.copy()
+            mo = [self.machine.axes[i].motor for i in self.axes]
+            self.Nr = np.array([m.rotor_teeth for m in mo], dtype=float)
+            self.micro = np.array([2 * math.pi / (m.full_steps_per_rev * m.microsteps) for m in mo])
+            self.steps_per_cycle = np.array([m.full_steps_per_rev / m.rotor_teeth for m in mo])
+            self.motors = mo
+            self.k_m = np.array([m.torque_constant_Nm_A for m in mo])
+            self.R_w = np.array([m.winding_resistance_ohm for m in mo])
+            self.L_w = np.array([m.winding_inductance_H for m in mo])
+            self.V_s = np.array([m.supply_voltage_V for m in mo])
+            self.I_r = np.array([m.rated_current_A for m in mo])
+
+    def _stepper_axis(self, a: int, th_old: float, th_new: float) -> None:
+        """The sub-steps of one stepper axis in plain floats (a 2-state model: numpy's per-call
+        cost would dominate). Each sub-step holds the driver current
+        i = I(omega) sin(N_r (theta_cmd - theta)) - damping K_m omega / R_w (the detent torque
+        K_m I(omega) sin(...) through the graph's GY) and the Coulomb sign: exact ZOH per sub-step."""
+        if not hasattr(self, "_lists"):
+            self._lists = [(self.Phi[k].tolist(), self.G1[k].tolist(), self.Cv[k].tolist(), self.Dv[k].tolist())
+                           for k in range(self.k)]
+        Phi, G1, Cv, Dv = self._lists[a]
+        s, u = self.s[a].tolist(), self.u[a].tolist()
+        ns, nu = len(s), len(u)
+        r, Nr, mu, th0 = float(self.r[a]), float(self.Nr[a]), float(self.micro[a]), float(self.theta0[a])
+        Rw, Lw, Km, Vs, Ir = (float(x[a]) for x in (self.R_w, self.L_w, self.k_m, self.V_s, self.I_r))
+        damp = STEPPER_EMF_DAMPING * Km / Rw
+        dj = self.drive_j[a]
+        cj = [j for (ax, j) in self.coul_j if ax == a]
+        fc = float(self.coul_mag[a])
+        N = self.substeps
+        sqrt, sin = math.sqrt, math.sin
+        for j in range(1, N + 1):
+            th = th_old + (th_new - th_old) * (j / N)
+            th = round((th - th0) / mu) * mu + th0
+            vel = sum(Cv[i] * s[i] for i in range(ns)) + sum(Dv[i] * u[i] for i in range(nu))
+            w = abs(vel / r)
+            X = Nr * w * Lw
+            aa = Rw * Rw + X * X
+            bh = Rw * Km * w
+            c = (Km * w) ** 2 - Vs * Vs
+            imax = min(max((-bh + sqrt(max(bh * bh - aa * c, 0.0))) / aa, 0.0), Ir)
+            u[dj] = imax * sin(Nr * (th - s[-1] / r)) - damp * vel / r
+            for k in cj:
+                u[k] = fc * (1.0 if vel > 0 else -1.0 if vel < 0 else 0.0)
+            s = [sum(Phi[i][k] * s[k] for k in range(ns)) + sum(G1[i][k] * u[k] for k in range(nu))
+                 for i in range(ns)]
+        self.s[a] = s
+        self.u[a] = u
+
+    def _imax(self, omega: np.ndarray) -> np.ndarray:
+        """The stepper envelope's current (motors.stepper_current_limit) for all axes at once."""
+        w = np.abs(omega)
+        X = self.Nr * w * self.L_w
+        a = self.R_w ** 2 + X * X
+        bh = self.R_w * self.k_m * w
+        c = (self.k_m * w) ** 2 - self.V_s ** 2
+        return np.clip((-bh + np.sqrt(np.maximum(bh * bh - a * c, 0.0))) / a, 0.0, self.I_r)
+
+    def _velocity(self) -> np.ndarray:
+        return np.einsum("ks,ks->k", self.Cv, self.s) + np.einsum("ku,ku->k", self.Dv, self.u)
+
+    def _advance(self) -> None:
+        self.s = np.einsum("kij,kj->ki", self.Phi, self.s) + np.einsum("kij,kj->ki", self.G1, self.u)
+
+    def _set_coulomb(self, v: np.ndarray) -> None:
+        for a, j in self.coul_j:
+            self.u[a, j] = self.coul_mag[a] * np.sign(v[a])
+
+    def step(self, target, drive=None) -> dict[str, np.ndarray]:
+        """Advance one control period towards ``target`` (m, per axis)."""
+        target = np.asarray(target, dtype=float) * np.ones(self.k)
+        q = self.s[:, -1].copy()
+        v = self._velocity()
+        self._set_coulomb(v)
+        ar = np.arange(self.k)
+        if self.kind == "force":
+            self.u[ar, self.drive_j] = 0.0 if drive is None else drive
+            self._advance()
+        elif self.kind == "servo":
+            g = self.gains
+            vref = (target - self.prev_target) / self.dt
+            aref = (vref - self.prev_vref) / self.dt
+            err = target - q
+            self.integral += err * self.dt
+            # feedforward: the graph's current row on the target's differences
+            c = self.ff_rows
+            iff = c[:, 0] * vref + c[:, 1] * aref + c[:, 2] + c[:, 3] * np.sign(vref)
+            iref = g["kp"] * err + g["kd"] * (vref - v) + g["ki"] * self.integral + g["ff"] * iff
+            isat = np.clip(iref, -self.i_rated, self.i_rated)
+            self.integral -= np.where(iref != isat, err * self.dt, 0.0)  # anti-windup: hold it
+            h = self.dt / self.substeps
+            self._set_coulomb(v)  # held over the period on the fast path
+            z = np.concatenate([self.s, self.i_integral[:, None]], axis=1)
+            w = np.concatenate([isat[:, None], self.u], axis=1)
+            Vj = np.einsum("knz,kz->kn", self.VK, z) + np.einsum("knw,kw->kn", self.VL, w)
+            fast = bool((np.abs(Vj) <= self.v_supply[:, None]).all())
+            if fast:  # no saturation inside the period: one linear map (exact)
+                z = np.einsum("kij,kj->ki", self.AN, z) + np.einsum("kij,kj->ki", self.BN, w)
+                self.s, self.i_integral = z[:, :-1], z[:, -1].copy()
+                self.u[ar, self.drive_j] = Vj[:, -1]
+            for _ in range(0 if fast else self.substeps):
+                cur = np.einsum("ks,ks->k", self.Ci, self.s) + np.einsum("ku,ku->k", self.Di, self.u)
+                om = np.einsum("ks,ks->k", self.Co, self.s) + np.einsum("ku,ku->k", self.Do, self.u)
+                ei = isat - cur
+                self.i_integral += ei * h
+                V = g["kpi"] * ei + g["kii"] * self.i_integral + g["ke"] * om
+                Vsat = np.clip(V, -self.v_supply, self.v_supply)
+                self.i_integral -= np.where(V != Vsat, ei * h, 0.0)
+                self.u[ar, self.drive_j] = Vsat
+                self._set_coulomb(self._velocity())
+                self._advance()
+            self.prev_vref, self.prev_aref = vref, aref
+            self.fault |= np.abs(target - self.s[:, -1]) > SERVO_FOLLOWING_ERROR_M
+        else:  # stepper: field angle ramps to the (microstep-quantised) target over the sub-steps
+            th_new = np.round((target / self.r - self.theta0) / self.micro) * self.micro + self.theta0
+            for a in range(self.k):
+                self._stepper_axis(a, float(self.theta_cmd[a]), float(th_new[a]))
+            self.theta_cmd = th_new
+            slip = np.round(self.Nr * (self.theta_cmd - self.s[:, -1] / self.r) / (2 * math.pi))
+            self.lost = (slip * self.steps_per_cycle).astype(int)
+            self.fault = self.lost != 0
+        self.prev_target = target
+        pos = self.s[:, -1].copy()
+        vel = self._velocity()
+        tq = np.einsum("ks,ks->k", self.Ct, self.s) + np.einsum("ku,ku->k", self.Dt, self.u)
+        cur = np.einsum("ks,ks->k", self.Ci, self.s) + np.einsum("ku,ku->k", self.Di, self.u)
+        return {"position_m": pos, "velocity_m_s": vel, "torque_Nm": tq, "current_A": cur,
+                "fault": self.fault.copy(), "lost_steps": self.lost.copy()}
+
+
+class AxisSimulator:
+    """One simulated axis, stepped per control period (for a simulated CAN drive).
+
+    ``motor_model``: "servo" (DC motor, PID position loop on the voltage, with feedforward from the
+    target's differences), "stepper" (open loop; loses steps past its pull-out torque) or
+    "force" (the paper's mechanical axis driven by a force, ``step(target, force)``).
+    ``step(target_position_m) -> StepResult``; torque_Nm is the motor torque (force for "force").
+    """
+
+    def __init__(self, machine: Machine, axis_index: int, motor_model: str = "servo", dt: float = 1e-3,
+                 gains: dict | None = None, substeps: int | None = None, position_m: float = 0.0):
+        self.bank = _Bank(machine, [axis_index], motor_model, dt, gains, substeps)
+        self.axis_index = axis_index
+        self.dt = dt
+        self.reset(position_m)
+
+    def reset(self, position_m: float = 0.0) -> None:
+        self.bank.reset(np.array([position_m]))
+
+    def step(self, target_position_m: float, force_N: float | None = None) -> StepResult:
+        r = self.bank.step(np.array([target_position_m]), None if force_N is None else np.array([force_N]))
+        return StepResult(float(r["position_m"][0]), float(r["velocity_m_s"][0]), float(r["torque_Nm"][0]),
+                          float(r["current_A"][0]), bool(r["fault"][0]), int(r["lost_steps"][0]))
+
+
+@dataclass
+class SimResult:
+    t: np.ndarray
+    q: np.ndarray  # (n, 3) m
+    qd: np.ndarray
+    torque_Nm: np.ndarray
+    current_A: np.ndarray
+    lost_steps: np.ndarray  # (n, 3) int
+    fault: np.ndarray  # (n, 3) bool
+
+
+def simulate(machine: Machine, t, q_target, motor_model: str = "servo", gains: dict | None = None,
+             substeps: int | None = None) -> SimResult:
+    """Whole-trajectory direct simulation of the three axes following ``q_target`` (n, 3) sampled
+    at the uniform times ``t``; the first sample is the start position. One loop over time steps,
+    vectorised across the axes."""
+    t = np.asarray(t, dtype=float)
+    qt = _as_n3(q_target, "q_target", len(t))
+    dt = float(t[1] - t[0])
+    bank = _Bank(machine, [0, 1, 2], motor_model, dt, gains, substeps)
+    bank.reset(qt[0])
+    n = len(t)
+    out = {k: np.zeros((n, 3)) for k in ("q", "qd", "torque_Nm", "current_A")}
+    lost = np.zeros((n, 3), dtype=int)
+    fault = np.zeros((n, 3), dtype=bool)
+    out["q"][0] = qt[0]
+    for k in range(1, n):
+        r = bank.step(qt[k])
+        out["q"][k], out["qd"][k] = r["position_m"], r["velocity_m_s"]
+        out["torque_Nm"][k], out["current_A"][k] = r["torque_Nm"], r["current_A"]
+        lost[k], fault[k] = r["lost_steps"], r["fault"]
+    return SimResult(t, out["q"], out["qd"], out["torque_Nm"], out["current_A"], lost, fault)
+
+
+# ------------------------------------------------------------------------------------------------
+# Feasibility and limits for the planner
+
+
+@dataclass
+class Feasibility:
+    """Required against available torque per sample: ok when |tau| <= margin * T_avail(omega)."""
+
+    margin: float
+    required_Nm: np.ndarray  # (n, 3)
+    available_Nm: np.ndarray  # (n, 3)
+    ratio: np.ndarray  # (n, 3) |required| / (margin * available); > 1 is infeasible
+    infeasible_samples: np.ndarray  # sample indices
+    infeasible_moves: np.ndarray  # move indices (when a move index per sample was given)
+
+    @property
+    def ok(self) -> bool:
+        return self.infeasible_samples.size == 0
+
+    def summary(self) -> list[dict]:
+        worst = self.ratio.max(axis=0) if self.ratio.size else np.zeros(3)
+        return [dict(axis=AXIS_NAMES[k], worst_ratio=float(worst[k]),
+                     infeasible_samples=int((self.ratio[:, k] > 1).sum())) for k in range(3)]
+
+
+def check_feasibility(machine: Machine, loads: Loads, move_index=None, margin: float = DEFAULT_MARGIN) -> Feasibility:
+    """The verdict (never an exception for an infeasible plan)."""
+    if not loads.motors:
+        raise ValueError("feasibility needs loads computed with motors")
+    if not 0 < margin <= 1:
+        raise InputError(f"margin = {margin}: must be in (0, 1]")
+    avail = np.empty_like(loads.torque_Nm)
+    for k in range(3):
+        avail[:, k] = available_torque(machine.axes[k].motor, loads.omega_rad_s[:, k])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.abs(loads.torque_Nm) / (margin * avail)
+    ratio = np.where(np.isnan(ratio), 0.0, ratio)
+    bad = np.nonzero((ratio > 1.0).any(axis=1))[0]
+    moves = np.zeros(0, dtype=int)
+    if move_index is not None:
+        mi = np.asarray(move_index)
+        moves = np.unique(mi[bad]).astype(int)
+    return Feasibility(margin, loads.torque_Nm, avail, ratio, bad, moves)
+
+
+def motor_accel_limit(machine: Machine, axis: int, speed_m_s, margin: float = DEFAULT_MARGIN) -> np.ndarray:
+    """The largest acceleration (m/s^2, >= 0) axis ``axis`` can give at speed ``speed_m_s``
+    (vectorised): a <= (margin T_avail(omega) - |tau_v v| - |tau_G| - |tau_c|) / tau_a, the torque
+    row of the graph (tau = tau_a q'' + tau_v q' + tau_G + tau_c sign q'); in force terms
+    a <= (F_available - V q' - G) / M_eq with M_eq = M + J / r^2."""
+    ad = axis_dynamics(machine, axis, True)
+    row = ad.rows["torque"]
+    v = np.abs(np.asarray(speed_m_s, dtype=float))
+    T = available_torque(machine.axes[axis].motor, v / ad.r)
+    need = np.abs(_coef(row, 1)) * v + abs(ad.const(row)) + abs(ad.coulomb_coef(row))
+    return np.maximum((margin * T - need) / _coef(row, 2), 0.0)
+
+
+def motor_top_speed(machine: Machine, axis: int, margin: float = DEFAULT_MARGIN) -> float:
+    """The speed (m/s) where the available acceleration falls to zero (bisection)."""
+    lo, hi = 0.0, 1.0
+    while motor_accel_limit(machine, axis, hi, margin) > 0 and hi < 1e3:
+        hi *= 2
+    if motor_accel_limit(machine, axis, 0.0, margin) <= 0:
+        return 0.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if motor_accel_limit(machine, axis, mid, margin) > 0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def axis_limits_from_motors(machine: Machine, margin: float = DEFAULT_MARGIN,
+                            speed_fraction: float = 0.8) -> list[tuple[float, float]]:
+    """Conservative constant limits per axis (v_max m/s, a_max m/s^2): v_max = min(configured,
+    speed_fraction x the motor's top speed); a_max = the motor limit at v_max, so any
+    acceleration up to a_max is feasible at every speed up to v_max."""
+    out = []
+    for k, ax in enumerate(machine.axes):
+        v = min(ax.v_max_mm_s / 1000.0, speed_fraction * motor_top_speed(machine, k, margin))
+        out.append((v, float(motor_accel_limit(machine, k, v, margin))))
+    return out
+
+
+def path_limits_from_motors(machine: Machine, direction, peak_speed_m_s, margin: float = DEFAULT_MARGIN):
+    """Per move: the largest path acceleration the motors allow at the move's peak path speed,
+    and the largest path speed (where some acceleration is left), for unit ``direction`` (n, 3)
+    and path speeds (n,). Returns (a_max (n,), v_max (n,)) in m/s^2 and m/s."""
+    u = np.abs(_as_n3(direction, "direction"))
+    vp = np.asarray(peak_speed_m_s, dtype=float) * np.ones(len(u))
+    a = np.full(len(u), np.inf)
+    vmax = np.full(len(u), np.inf)
+    for k in range(3):
+        on = u[:, k] > 1e-12
+        if not on.any():
+            continue
+        ak = motor_accel_limit(machine, k, vp[on] * u[on, k], margin)
+        a[on] = np.minimum(a[on], ak / u[on, k])
+        vt = motor_top_speed(machine, k, margin)
+        vmax[on] = np.minimum(vmax[on], vt / u[on, k])
+    return a, vmax
