@@ -83,6 +83,9 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     t.add_argument("--sample-rate", type=_positive, metavar="HZ",
                    help="also write trajectory.npz: t and q, q', q'', q''' per joint, SI units")
     t.add_argument("--csv", action="store_true", help="with --sample-rate, also write trajectory.csv")
+    t.add_argument("--limit-by-motors", action="store_true",
+                   help="lower each move's acceleration or speed until the motors can deliver it "
+                        "(torque with the margin, speed dependent for steppers); reports the cycle time it cost")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -149,6 +152,37 @@ def build_parser() -> argparse.ArgumentParser:
     fmt = ms.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="JSON (keys pen_width_mm, gravity_m_s2, axes are stable)")
     fmt.add_argument("--toml", action="store_true", help="a machine file")
+    p = sub.add_parser("report", help="forces, power, energy and the motors' verdict, as an HTML report",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description=textwrap.dedent("""\
+                           Plan the board (or read a directory `pcbgantry plan` wrote), sample the
+                           trajectory, compute each axis's force, motor torque, current, voltage and
+                           power from the bond-graph model, and check every move against the torque
+                           the motors can give at that speed. Writes to OUTDIR:
+                             report.html    one self-contained page: board, the paper's Figs. 5-7,
+                                            loads over time, torque envelope, tables, verdict
+                             dynamics.csv   per sample: t, q, q', q'', force, power (and torque,
+                                            current, voltage, electrical power with motors)
+                             summary.json   the plan's summary plus per axis peak_force_N,
+                                            rms_force_N, peak_power_W, energy_mech_J, energy_elec_J,
+                                            feasible, infeasible_moves
+                             moves.csv, plan.csv as `plan` writes them
+                           An infeasible plan is a verdict (exit 0), not an error."""))
+    p.add_argument("files", nargs="+", metavar="FILE|PLANDIR", help="board files or G-code, or a plan directory")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory (created)")
+    _add_machine_option(p)
+    _add_reader_options(p)
+    _add_plan_options(p)
+    d = p.add_argument_group("dynamics")
+    d.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ",
+                   help="trajectory sample rate for the dynamics (default 1000 Hz)")
+    d.add_argument("--format", choices=["csv", "npz"], default="csv", help="dynamics file format (default csv)")
+    d.add_argument("--no-motors", action="store_true",
+                   help="the paper's mechanical model only (forces and mechanical power, no verdict)")
+    d.add_argument("--margin", type=_positive, default=0.6,
+                   help="usable fraction of the motor's available torque (default 0.6)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
     p = sub.add_parser("equations", help="print the equations of motion the bond graph derives",
                        description="Build the gantry's bond graph (the paper's mechanical model, or with "
                                    "--motors the motors, windings and transmissions too), assign causality "
@@ -188,7 +222,8 @@ def cmd_plan(args) -> int:
     m = machine_mod.load(args.machine)
     opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
                        profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
-                       junction_deviation_mm=args.junction_deviation, sample_rate_hz=args.sample_rate)
+                       junction_deviation_mm=args.junction_deviation, sample_rate_hz=args.sample_rate,
+                       limit_by_motors=args.limit_by_motors)
     progress = _progress(args)
     job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress)
     files = render_outputs(job, csv_trajectory=args.csv)
@@ -217,6 +252,10 @@ def _print_plan_summary(job, written) -> None:
               f"{c['n_narrow_skipped']} features narrower than the pen left out")
     if "cycle_time_s" in s:
         print(f"  cycle time {s['cycle_time_s']:.3f} s ({s['profile']})")
+    if "limit_by_motors" in s:
+        lr = s["limit_by_motors"]
+        print(f"  limited by motors: {lr['cycle_time_before_s']:.3f} s -> {lr['cycle_time_after_s']:.3f} s "
+              f"({lr['moves_lowered']} moves lowered)")
     print("wrote " + ", ".join(str(p) for p in written))
 
 
@@ -235,6 +274,51 @@ def cmd_machine(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from . import machine as machine_mod
+    from .analysis import analyse, is_plan_dir, load_plan_dir, report_files
+    from .job import PlanOptions, run_plan
+    from .outputs import write_all
+
+    m = machine_mod.load(args.machine)
+    opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
+                       profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
+                       junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors)
+    if not 0 < args.margin <= 1:
+        raise InputError(f"--margin {args.margin}: must be in (0, 1]")
+    progress = _progress(args)
+    if len(args.files) == 1 and is_plan_dir(args.files[0]):
+        job = load_plan_dir(args.files[0], m)
+        if args.limit_by_motors:
+            from .motor_limits import limit_job_by_motors
+
+            limit_job_by_motors(job, margin=args.margin)
+    else:
+        job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
+                       progress=progress, margin=args.margin)
+    a = analyse(job, rate_hz=args.rate, motors=not args.no_motors, margin=args.margin, progress=progress)
+    a.limit_report = job.limit_report
+    written = write_all(args.output, report_files(a, args.format))
+    for w in job.warnings:
+        print(f"{PROG}: warning: {w}", file=sys.stderr)
+    s = a.axis_summary()
+    print(f"{len(job.moves)} moves, cycle time {job.plan.cycle_time:.3f} s")
+    for d in s:
+        line = (f"  {d['axis']}: peak force {d['peak_force_N']:.3f} N, RMS {d['rms_force_N']:.3f} N, "
+                f"peak power {d['peak_power_W']:.3f} W, energy {d['energy_mech_J']:.3f} J")
+        if "energy_elec_J" in d:
+            line += f", electrical {d['energy_elec_J']:.3f} J, peak current {d['peak_current_A']:.3f} A"
+        if "feasible" in d:
+            line += ", feasible" if d["feasible"] else f", INFEASIBLE ({d['infeasible_moves']} moves)"
+        print(line)
+    if a.limit_report:
+        lr = a.limit_report
+        print(f"  limited by motors: {lr['cycle_time_before_s']:.3f} s -> {lr['cycle_time_after_s']:.3f} s "
+              f"({lr['moves_lowered']} moves lowered)")
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
 def cmd_equations(args) -> int:
     from . import machine as machine_mod
     from .dynamics import equations_text, validate_for_dynamics
@@ -244,7 +328,8 @@ def cmd_equations(args) -> int:
     return 0
 
 
-COMMANDS = {"info": cmd_info, "plan": cmd_plan, "machine": cmd_machine, "equations": cmd_equations}
+COMMANDS = {"info": cmd_info, "plan": cmd_plan, "machine": cmd_machine, "equations": cmd_equations,
+            "report": cmd_report}
 
 
 def main(argv: list[str] | None = None) -> int:

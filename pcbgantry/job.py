@@ -22,6 +22,7 @@ from .progress import Progress, null_progress
 
 PLAN_FORMAT = "pcbgantry-plan/1"
 MODES = ("print", "isolate")
+ORDER_BUDGET_S = 0.3
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
 
@@ -64,6 +65,7 @@ class Job:
     trajectory: object = None
     timings_s: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    limit_report: dict | None = None  # what --limit-by-motors changed
 
 
 def _board_bounds(layers: list[Layer]) -> tuple | None:
@@ -146,7 +148,8 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         t1 = time.perf_counter()
         placed = [replace(p, coords=pl.apply(p.coords)) for p in tp.paths]
         progress.stage(f"ordering {len(placed)} paths")
-        ordered, travel = order_paths(placed, start_xy=pos)
+        # 2-opt is bounded in CPU time: most of its gain comes in the first rounds.
+        ordered, travel = order_paths(placed, start_xy=pos, time_budget_s=ORDER_BUDGET_S)
         t2 = time.perf_counter()
         mv = paths_to_moves(ordered, machine, Placement(), start_xy=pos)
         t3 = time.perf_counter()
@@ -178,8 +181,11 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
 
 
 def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind: str | None = None,
-             gerber_backend: str = "gerbonara", progress: Progress | None = None) -> Job:
-    """Everything `pcbgantry plan` computes, in memory (nothing is written)."""
+             gerber_backend: str = "gerbonara", progress: Progress | None = None,
+             margin: float | None = None) -> Job:
+    """Everything `pcbgantry plan` computes, in memory (nothing is written). With
+    ``options.limit_by_motors`` the plan is re-timed so the motors can follow every move, keeping
+    ``margin`` of their available torque."""
     from .inputs import read_inputs
     from .planner import plan_moves
 
@@ -197,6 +203,15 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
                       jerk_mm_s3=options.jerk_mm_s3, junction_deviation_mm=options.junction_deviation_mm)
     timings["plan"] = time.perf_counter() - t0
     job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings)
+    if options.limit_by_motors:
+        from .dynamics import DEFAULT_MARGIN, validate_for_dynamics
+        from .motor_limits import limit_job_by_motors
+
+        validate_for_dynamics(machine, motors=True)
+        t0 = time.perf_counter()
+        progress.stage("fitting the motors")
+        limit_job_by_motors(job, DEFAULT_MARGIN if margin is None else margin)
+        timings["limit_by_motors"] = time.perf_counter() - t0
     if options.sample_rate_hz:
         from .trajectory import sample
 
@@ -282,6 +297,8 @@ def summary(job: Job) -> dict:
         s["cycle_time_s"] = float(job.plan.cycle_time)
         s["time_by_kind_s"] = {k: float(v) for k, v in job.plan.time_by_kind().items()}
         s["n_dropped_zero_length"] = int(getattr(job.plan, "n_dropped_zero_length", 0))
+    if job.limit_report is not None:
+        s["limit_by_motors"] = job.limit_report
     s["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
     s["machine_parameters"] = to_json_dict(job.machine)
     return s

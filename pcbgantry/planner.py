@@ -165,8 +165,20 @@ def axis_limits(machine):
 
 def project_limit(absu, limit):
     """min_i limit_i / |u_i| for rows of |u| (inf where the move uses no limited axis)."""
-    with np.errstate(divide="ignore"):
-        return 1.0 / np.max(absu / limit, axis=1)
+    absu = np.asarray(absu, dtype=float)
+    lim = np.broadcast_to(np.asarray(limit, dtype=float), absu.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # the max over the (few) columns, one column at a time (a reduce along a short axis is slow)
+        m = absu[:, 0] / lim[:, 0]
+        for i in range(1, absu.shape[1]):
+            np.maximum(m, absu[:, i] / lim[:, i], out=m)
+        return np.divide(1.0, m, out=m)
+
+
+def _blocks(n, size=None):
+    """(lo, hi) row ranges of ``prof.CHUNK`` rows covering range(n)."""
+    size = size or prof.CHUNK
+    return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
 
 
 def _first_bad(mask, moves, idx, message):
@@ -189,6 +201,13 @@ def junction_caps_v2(u, a, L, v_limit, kind, junction_deviation_mm):
     c2 = np.zeros(n + 1)
     if n < 2:
         return c2
+    for lo, hi in _blocks(n - 1):   # junctions lo + 1 .. hi, between moves lo .. hi
+        c2[lo + 1:hi + 1] = _junction_block(u[lo:hi + 1], a[lo:hi + 1], L[lo:hi + 1],
+                                            v_limit[lo:hi + 1], kind[lo:hi + 1], junction_deviation_mm)
+    return c2
+
+
+def _junction_block(u, a, L, v_limit, kind, junction_deviation_mm):
     up, un = u[:-1], u[1:]
     cos_t = -np.einsum("ij,ij->i", up, un)
     sin_d2 = np.sqrt(np.maximum(0.5 * (1.0 - cos_t), 0.0))
@@ -204,8 +223,8 @@ def junction_caps_v2(u, a, L, v_limit, kind, junction_deviation_mm):
         cent_n = 2.0 * L[1:] * a[1:] * quarter_tan
         cap = np.where(corner, np.minimum(cap, np.minimum(jd, np.minimum(cent_p, cent_n))), cap)
     stop = (kind[:-1] != kind[1:]) | (kind[:-1] == DWELL) | (kind[1:] == DWELL)
-    c2[1:-1] = np.where(stop, 0.0, cap)
-    return c2
+    cap[stop] = 0.0
+    return cap
 
 
 def passes_v2(c2, a, L):
@@ -213,13 +232,38 @@ def passes_v2(c2, a, L):
 
     backward: e_i^2 = min_{k >= i} (c_k^2 + 2 S_k) - 2 S_i   (a reversed cumulative minimum)
     forward:  x_i^2 = 2 S_i + min_{k <= i} (e_k^2 - 2 S_k)   (a cumulative minimum)
-    with 2 S_k = sum_{j < k} 2 a_j L_j, in extended precision."""
+    with 2 S_k = sum_{j < k} 2 a_j L_j, in extended precision.
+
+    Worked in blocks (carrying the running sum and minima across them), so the temporaries stay
+    in the cache; the numbers are those of the whole-array form (the same operations in the same
+    order: cumsum and the running minima are sequential anyway)."""
     ld = np.longdouble
-    S = np.zeros(len(c2), dtype=ld)
-    np.cumsum(2.0 * a.astype(ld) * L.astype(ld), out=S[1:])
-    e = np.minimum.accumulate((c2.astype(ld) + S)[::-1])[::-1] - S
-    x = S + np.minimum.accumulate(e - S)
-    return np.maximum(x, 0).astype(float)
+    n1 = len(c2)
+    S = np.empty(n1, dtype=ld)
+    S[0] = 0
+    for lo, hi in _blocks(n1 - 1):      # S[lo] is final: prepend it to the block's terms
+        blk = S[lo:hi + 1]
+        blk[1:] = 2.0 * a[lo:hi].astype(ld) * L[lo:hi].astype(ld)
+        np.cumsum(blk, out=blk)
+    f = np.empty(n1, dtype=ld)          # e - S, e from the backward pass
+    carry = ld(np.inf)
+    for lo, hi in reversed(_blocks(n1)):
+        Sb = S[lo:hi]
+        m = np.minimum.accumulate((c2[lo:hi].astype(ld) + Sb)[::-1])[::-1]
+        np.minimum(m, carry, out=m)
+        carry = m[0]
+        m -= Sb                          # e
+        np.subtract(m, Sb, out=f[lo:hi])
+    out = np.empty(n1)
+    carry = ld(np.inf)
+    for lo, hi in _blocks(n1):
+        m = np.minimum.accumulate(f[lo:hi])
+        np.minimum(m, carry, out=m)
+        carry = m[-1]
+        m += S[lo:hi]                    # x (S + min, addition commutes exactly)
+        np.maximum(m, 0, out=m)
+        out[lo:hi] = m
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -245,7 +289,8 @@ def _blend_per_move(a, absu, machine, blend_s, jerk_mm_s3, j_axis):
 
 
 def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float | None = None,
-               jerk_mm_s3=None, junction_deviation_mm: float | None = None) -> Plan:
+               jerk_mm_s3=None, junction_deviation_mm: float | None = None,
+               accel_cap_mm_s2=None) -> Plan:
     """Time ``moves`` on ``machine``; see the module docstring.
 
     profile: "lookahead" (default) or "rest" (the paper: every move rest to rest).
@@ -255,6 +300,8 @@ def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float
     jerk_mm_s3: jerk limit per axis (scalar for all three, or three values), projected on each
         move like the other limits; sets h = a / j (overrides the machine, not ``blend_s``).
     junction_deviation_mm: default the machine's ``planner.junction_deviation_mm`` (0.01 mm).
+    accel_cap_mm_s2: optional per-move cap (N,) on the path acceleration, e.g. what the motors
+        can deliver (``motor_limits``); inf where there is none.
     """
     if profile not in MODES:
         raise ValueError(f"profile {profile!r}: expected one of {MODES}")
@@ -269,10 +316,10 @@ def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float
     end = np.asarray(moves.end, dtype=float).reshape(-1, 3)
     kind = np.asarray(moves.kind).astype(np.int8)
     all_idx = np.arange(n_all)
-    if n_all:
+    if n_all and not (np.isfinite(start).all() and np.isfinite(end).all()):
         bad = ~(np.all(np.isfinite(start), axis=1) & np.all(np.isfinite(end), axis=1))
-        if bad.any():
-            _first_bad(bad, moves, all_idx, lambda i: "coordinates must be finite numbers")
+        _first_bad(bad, moves, all_idx, lambda i: "coordinates must be finite numbers")
+    if n_all:
         bad = (kind < 0) | (kind >= len(KIND_NAMES))
         if bad.any():
             _first_bad(bad, moves, all_idx, lambda i: f"unknown move kind {kind[i]}")
@@ -288,16 +335,24 @@ def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float
         if bad.any():
             _first_bad(bad, moves, all_idx, lambda i: f"a dwell row must not move ({L_all[i]:g} mm)")
     zero = (L_all <= ZERO_LENGTH_MM) & ~is_dwell
-    keep = np.flatnonzero(~zero)
-    n_dropped = int(zero.sum())
-
-    kind = kind[keep]
-    is_dwell = is_dwell[keep]
-    start, end, delta = start[keep], end[keep], delta[keep]
-    L = np.where(is_dwell, 0.0, L_all[keep])
-    dwell = np.where(is_dwell, dwell_all[keep], 0.0)
-    feed = np.asarray(moves.feed, dtype=float)[keep]
-    radius = np.asarray(moves.arc_radius, dtype=float)[keep] if len(moves.arc_radius) else np.full(len(keep), np.inf)
+    n_dropped = int(np.count_nonzero(zero))
+    feed = np.asarray(moves.feed, dtype=float)
+    radius = np.asarray(moves.arc_radius, dtype=float) if len(moves.arc_radius) else np.full(n_all, np.inf)
+    any_dwell = bool(is_dwell.any())
+    if n_dropped:
+        keep = np.flatnonzero(~zero)
+        kind = kind[keep]
+        is_dwell = is_dwell[keep]
+        start, end, delta = start[keep], end[keep], delta[keep]
+        L_all, dwell_all, feed, radius = L_all[keep], dwell_all[keep], feed[keep], radius[keep]
+    else:                  # nothing dropped: no gathers (copies where the plan keeps the array)
+        keep = all_idx
+        start, end = start.copy(), end.copy()
+    if any_dwell:
+        L = np.where(is_dwell, 0.0, L_all)
+        dwell = np.where(is_dwell, dwell_all, 0.0)
+    else:
+        L, dwell = L_all, None
     work = ~is_dwell
     bad = work & ~(feed > 0)   # catches NaN too
     if bad.any():
@@ -307,35 +362,68 @@ def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float
         _first_bad(bad, moves, keep, lambda i: f"arc radius {moves.arc_radius[i]} mm: must be positive")
 
     n = len(keep)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.where(work[:, None], delta / np.where(L > 0, L, 1.0)[:, None], 0.0)
-    absu = np.abs(u)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.where(work, project_limit(absu, a_ax), 0.0)
-        v_axis = project_limit(absu, v_ax)
-        v_arc = np.sqrt(np.where(work, a, 0.0) * radius)
-    v_limit = np.where(work, np.minimum(np.minimum(feed, v_axis), v_arc), 0.0)
-    h = np.where(work, _blend_per_move(np.where(work, a, 1.0), absu, machine, blend_s, jerk_mm_s3, j_ax), 0.0)
+    cap = None if accel_cap_mm_s2 is None else np.asarray(accel_cap_mm_s2, dtype=float)[keep]
+    if cap is not None and not np.all(cap > 0):
+        raise InputError("acceleration caps must be positive")
+    if n == 0:
+        _blend_per_move(np.zeros(0), np.zeros((0, 3)), machine, blend_s, jerk_mm_s3, j_ax)  # validates
+    # limits per move, in blocks (elementwise; the temporaries stay in the cache)
+    u = np.empty((n, 3))
+    a = np.empty(n)         # path acceleration (0 on DWELL rows)
+    a_s = np.empty(n)       # ... and 1 on DWELL rows (dummy, for the profile)
+    v_limit = np.empty(n)   # speed limit (0 on DWELL rows)
+    v_lim_s = np.empty(n)   # ... and 1 on DWELL rows
+    h = np.empty(n)
+    for lo, hi in _blocks(n):
+        wk = work[lo:hi]
+        all_work = not any_dwell or bool(wk.all())
+        Lb = L[lo:hi]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if all_work:
+                ub = np.divide(delta[lo:hi], Lb[:, None], out=u[lo:hi])
+            else:
+                ub = u[lo:hi]
+                ub[...] = np.where(wk[:, None], delta[lo:hi] / np.where(Lb > 0, Lb, 1.0)[:, None], 0.0)
+            absu = np.abs(ub)
+            ab = project_limit(absu, a_ax)
+            if cap is not None:
+                ab = np.minimum(ab, cap[lo:hi])
+            v_axis = project_limit(absu, v_ax)
+            if not all_work:
+                ab[~wk] = 0.0
+            v_arc = np.sqrt(ab * radius[lo:hi])
+        vl = np.minimum(np.minimum(feed[lo:hi], v_axis), v_arc)
+        if all_work:
+            a[lo:hi] = a_s[lo:hi] = ab
+            v_limit[lo:hi] = v_lim_s[lo:hi] = vl
+            h[lo:hi] = _blend_per_move(ab, absu, machine, blend_s, jerk_mm_s3, j_ax)
+        else:
+            a[lo:hi] = ab
+            a_s[lo:hi] = np.where(wk, ab, 1.0)
+            v_limit[lo:hi] = np.where(wk, vl, 0.0)
+            v_lim_s[lo:hi] = np.where(wk, vl, 1.0)
+            h[lo:hi] = np.where(wk, _blend_per_move(a_s[lo:hi], absu, machine, blend_s, jerk_mm_s3, j_ax), 0.0)
 
     if profile == "rest" or n == 0:
         c2 = np.zeros(n + 1)
     else:
         c2 = junction_caps_v2(u, a, L, v_limit, kind, jd)
-    w = passes_v2(c2, a, L) if n else np.zeros(1)
-    vj = np.sqrt(w)
+    vj = passes_v2(c2, a, L) if n else np.zeros(1)
+    np.sqrt(vj, out=vj)
 
     # dwell rows: a zero-length stop held for its dwell time (dummy limits, never used)
-    p = prof.solve(L, vj[:-1], vj[1:], np.where(work, v_limit, 1.0), np.where(work, a, 1.0), h,
-                   hold=dwell)
+    p = prof.solve(L, vj[:-1], vj[1:], v_lim_s, a_s, h, hold=dwell)
     duration = p.duration
     t_start = np.zeros(n)
     if n > 1:
         np.cumsum(duration[:-1], out=t_start[1:])
     src = np.asarray(moves.source)[keep] if len(moves.source) else np.zeros(n, dtype=np.int32)
+    blend = p.blend_up + p.blend_down
+    blend /= 2.0
     return Plan(
         index=keep, kind=kind, start=start, end=end, u=u, t_start=t_start, duration=duration,
-        length=L, v_entry=p.v_entry, v_peak=np.where(work, p.v_peak, 0.0), v_exit=p.v_exit,
-        a=a, v_limit=v_limit, blend=(p.blend_up + p.blend_down) / 2.0, blend_asked=h,
+        length=L, v_entry=p.v_entry, v_peak=np.where(work, p.v_peak, 0.0) if any_dwell else p.v_peak.copy(),
+        v_exit=p.v_exit, a=a, v_limit=v_limit, blend=blend, blend_asked=h,
         junction_cap=np.sqrt(c2), profile=p, mode=profile, n_dropped_zero_length=n_dropped,
         source=src, sources=moves.sources,
     )

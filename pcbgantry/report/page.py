@@ -1,0 +1,237 @@
+"""report.html: one self-contained page (images embedded) of what the motion costs.
+
+The board with its paths coloured by speed; the paper's Figs. 5-7 (velocity, power, force over
+one move) for the busiest axis; force, torque, current and power over the whole job per axis;
+required against available torque; a table of peaks, RMS and energy; the feasibility verdict
+with the worst moves.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+
+import numpy as np
+
+AXES = ("X", "Y", "Z")
+COLOURS = ("#1f77b4", "#d62728", "#2ca02c")
+PHASES = ("accelerate", "blend", "cruise", "blend", "decelerate")
+PHASE_COLOURS = {"accelerate": "#4C72B0", "blend": "#DD8452", "cruise": "#55A868", "decelerate": "#C44E52"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _img(fig) -> str:
+    from ..outputs import figure_png
+
+    return f'<img src="data:image/png;base64,{base64.b64encode(figure_png(fig)).decode()}">'
+
+
+def busiest_axis(analysis) -> int:
+    """The axis with the largest dynamic force |F - G| (gravity alone does not make Z busy)."""
+    from ..dynamics import gantry_matrices
+
+    _, _, G = gantry_matrices(analysis.job.machine)
+    F = analysis.loads.force_N
+    if not len(F):
+        return 0
+    return int(np.argmax(np.abs(F - G[None, :]).max(axis=0)))
+
+
+def showcase_row(plan, axis: int) -> int:
+    """The plan row shown in Figs. 5-7: the move with accelerate and decelerate phases that
+    travels furthest along ``axis``; else the longest along it."""
+    along = np.asarray(plan.length) * np.abs(np.asarray(plan.u)[:, axis])
+    durs = plan.profile.phase_durations()
+    full = (durs[:, 0] > 0) & (durs[:, 4] > 0) & (along > 0)
+    if full.any():
+        return int(np.flatnonzero(full)[np.argmax(along[full])])
+    return int(np.argmax(along))
+
+
+def move_loads(analysis, row: int, n: int = 600):
+    """One move sampled finely from its closed-form profile, and its loads (inverse dynamics)."""
+    from ..dynamics import inverse_dynamics
+
+    plan = analysis.job.plan
+    p = plan.profile
+    T = float(p.duration[row])
+    t = np.linspace(0.0, T, n)
+    _, v, a, j = p.evaluate(np.full(n, row), t)
+    u = np.asarray(plan.u[row])[None, :]
+    # The gantry's joints follow machine X, Y, Z one to one (q1 = X - d, q2 = Y, q3 = Z).
+    qd, qdd, qddd = (v[:, None] * u) / 1e3, (a[:, None] * u) / 1e3, (j[:, None] * u) / 1e3
+    loads = inverse_dynamics(analysis.job.machine, t, qd, qdd, qddd, motors=analysis.motors)
+    return t, qd, loads
+
+
+def paper_figures(analysis, axis: int):
+    """Figs. 5-7 of the paper for one move on ``axis``: velocity, power, force."""
+    plt = _plt()
+    plan = analysis.job.plan
+    row = showcase_row(plan, axis)
+    t, qd, loads = move_loads(analysis, row)
+    starts = plan.profile.phase_starts()[row]
+    durs = plan.profile.phase_durations()[row]
+    fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
+    series = [(qd[:, axis] * 1e3, f"velocity q{axis + 1}' (mm/s)", "Fig. 5: velocity profile"),
+              (loads.power_mech_W[:, axis], f"power F{axis + 1} q{axis + 1}' (W)", "Fig. 6: power required"),
+              (loads.force_N[:, axis], f"force F{axis + 1} (N)", "Fig. 7: input force")]
+    for ax, (y, label, title) in zip(axs, series):
+        seen = set()
+        for k, name in enumerate(PHASES):
+            if durs[k] > 0:
+                ax.axvspan(starts[k], starts[k] + durs[k], color=PHASE_COLOURS[name], alpha=0.15,
+                           label=None if name in seen else name)
+                seen.add(name)
+        ax.plot(t, y, color=COLOURS[axis], lw=1.6)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("t (s, from the move's start)")
+        ax.set_ylabel(label)
+        ax.grid(True, lw=0.3)
+    axs[0].legend(fontsize=7, loc="best")
+    mi = int(plan.index[row])
+    fig.suptitle(f"axis {AXES[axis]}, move {mi} ({analysis.job.moves.source_of(mi)}): "
+                 f"{plan.length[row]:.3g} mm in {plan.duration[row] * 1e3:.4g} ms", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _envelope(t, y, bins: int = 4000):
+    """Min/max of y over time bins, so a long job plots fast without losing its peaks."""
+    n = len(t)
+    if n <= 2 * bins:
+        return t, y, y
+    edges = np.linspace(0, n, bins + 1).astype(np.intp)[:-1]
+    return t[edges], np.minimum.reduceat(y, edges), np.maximum.reduceat(y, edges)
+
+
+def time_series_figure(analysis):
+    plt = _plt()
+    L = analysis.loads
+    rows = [("force (N)", L.force_N), ("mechanical power F q' (W)", L.power_mech_W)]
+    if L.motors:
+        rows[1:1] = [("motor torque (N m)", L.torque_Nm), ("current (A)", L.current_A)]
+        rows.append(("electrical power V i (W)", L.power_elec_W))
+    fig, axs = plt.subplots(len(rows), 1, figsize=(12, 2.1 * len(rows)), sharex=True)
+    t = L.t
+    for ax, (label, arr) in zip(np.atleast_1d(axs), rows):
+        for k in range(3):
+            tt, lo, hi = _envelope(t, arr[:, k])
+            if lo is hi:
+                ax.plot(tt, lo, color=COLOURS[k], lw=0.7, label=AXES[k])
+            else:
+                ax.fill_between(tt, lo, hi, color=COLOURS[k], alpha=0.6, lw=0, label=AXES[k])
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(True, lw=0.3)
+    np.atleast_1d(axs)[0].legend(fontsize=8, ncol=3, loc="upper right")
+    np.atleast_1d(axs)[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    return fig
+
+
+def torque_envelope_figure(analysis):
+    """Required |torque| against motor speed with the available envelope (times the margin)."""
+    from ..motors import available_torque
+
+    plt = _plt()
+    L = analysis.loads
+    fig, axs = plt.subplots(1, 3, figsize=(13, 3.4))
+    for k, ax in enumerate(axs):
+        w = np.abs(L.omega_rad_s[:, k])
+        tau = np.abs(L.torque_Nm[:, k])
+        step = max(1, len(w) // 20000)
+        ax.plot(w[::step], tau[::step], ".", ms=1.5, color=COLOURS[k], alpha=0.5, label="required")
+        from ..dynamics import motor_top_speed
+
+        r = analysis.job.machine.axes[k].transmission.radius_m
+        top = motor_top_speed(analysis.job.machine, k, analysis.margin) / r
+        wmax = max(float(w.max()) * 1.3, 1.1 * top, 1.0)
+        ww = np.linspace(0, wmax, 300)
+        avail = available_torque(analysis.job.machine.axes[k].motor, ww)
+        ax.plot(ww, avail, "k-", lw=1, label="available")
+        ax.plot(ww, analysis.margin * avail, "k--", lw=1, label=f"x {analysis.margin:g} margin")
+        ax.set_title(f"axis {AXES[k]} ({analysis.job.machine.axes[k].motor.kind})", fontsize=10)
+        ax.set_xlabel("motor speed (rad/s)")
+        ax.set_ylabel("torque (N m)")
+        ax.set_ylim(0, max(float(avail.max()), float(tau.max())) * 1.1)
+        ax.grid(True, lw=0.3)
+    axs[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _table(rows: list[list], header: list[str]) -> str:
+    h = "".join(f"<th>{html.escape(str(c))}</th>" for c in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _fmt(v, digits=4):
+    return f"{v:.{digits}g}" if isinstance(v, float) else str(v)
+
+
+CSS = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1300px;color:#222}
+table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
+th{background:#f0f0f0}img{max-width:100%}.ok{color:#17702a;font-weight:bold}.bad{color:#b00020;font-weight:bold}
+h2{border-bottom:1px solid #ddd;padding-bottom:3px;margin-top:1.6em}"""
+
+
+def render_html(analysis, summary: dict) -> str:
+    from .preview import preview_figure
+
+    job = analysis.job
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>pcbgantry report</title>"
+             f"<style>{CSS}</style></head><body>", "<h1>pcbgantry report</h1>"]
+    feas = summary.get("feasible")
+    verdict = ("<span class='ok'>feasible</span>" if feas else "<span class='bad'>NOT feasible</span>") if feas is not None else "not checked (no motor model)"
+    parts.append(f"<p>Machine <b>{html.escape(job.machine.name)}</b>, {summary['n_moves']} moves, "
+                 f"cycle time <b>{summary.get('cycle_time_s', 0):.3f} s</b> ({html.escape(job.options.profile)} profile). "
+                 f"Verdict with a torque margin of {analysis.margin:g}: {verdict}.</p>")
+    if summary.get("limit_by_motors"):
+        lr = summary["limit_by_motors"]
+        parts.append(f"<p>Limited by the motors: cycle time {lr['cycle_time_before_s']:.3f} s -> "
+                     f"{lr['cycle_time_after_s']:.3f} s ({lr['moves_lowered']} moves lowered).</p>")
+    for w in summary.get("warnings", []):
+        parts.append(f"<p>warning: {html.escape(w)}</p>")
+
+    parts.append("<h2>Summary per axis</h2>")
+    header = ["axis", "motor", "peak force (N)", "RMS force (N)", "peak power (W)", "energy mech (J)", "|energy| mech (J)"]
+    keys = ["peak_force_N", "rms_force_N", "peak_power_W", "energy_mech_J", "energy_mech_abs_J"]
+    if analysis.motors:
+        header += ["peak torque (N m)", "peak current (A)", "RMS current (A)", "peak voltage (V)",
+                   "energy elec (J)", "copper loss (J)", "worst torque ratio", "feasible"]
+        keys += ["peak_torque_Nm", "peak_current_A", "rms_current_A", "peak_voltage_V", "energy_elec_J",
+                 "copper_loss_J", "worst_torque_ratio", "feasible"]
+    rows = [[d["axis"], d.get("motor", "")] + [_fmt(d.get(k, "")) for k in keys] for d in summary["axes"]]
+    parts.append(_table(rows, header))
+    tk = summary.get("time_by_kind_s", {})
+    if tk:
+        parts.append(_table([[k, f"{v:.3f}"] for k, v in tk.items()] + [["total", f"{summary['cycle_time_s']:.3f}"]],
+                            ["move kind", "time (s)"]))
+    worst = summary.get("worst_moves") or []
+    if worst:
+        parts.append("<h2>Infeasible moves (worst first)</h2>")
+        parts.append(_table([[w["move"], w["kind"], w["source"], w["axis"], f"{w['torque_ratio']:.3f}", f"{w['t_s']:.4f}"]
+                             for w in worst], ["move", "kind", "source", "axis", "required / (margin x available)", "t (s)"]))
+        parts.append(f"<p>{summary['infeasible_moves']} infeasible moves in all. "
+                     "<code>--limit-by-motors</code> lowers their acceleration or speed until they fit.</p>")
+
+    parts.append("<h2>Board and paths</h2>" + _img(preview_figure(job)))
+    if len(job.plan):
+        axis = busiest_axis(analysis)
+        parts.append(f"<h2>The paper's Figs. 5-7 on the busiest axis ({AXES[axis]})</h2>")
+        parts.append("<p>Force is constant where the velocity is linear and linear in q'' across the blend; "
+                     "power is quadratic there.</p>" + _img(paper_figures(analysis, axis)))
+        parts.append("<h2>Loads over the job</h2>" + _img(time_series_figure(analysis)))
+        if analysis.motors:
+            parts.append("<h2>Required against available torque</h2>" + _img(torque_envelope_figure(analysis)))
+    parts.append("</body></html>")
+    return "\n".join(parts)

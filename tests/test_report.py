@@ -1,0 +1,166 @@
+"""`pcbgantry report`: loads along the plan, the verdict, and bad input around it."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import SAMPLES
+from pcbgantry.analysis import analyse, load_plan_dir
+from pcbgantry.errors import InputError
+from pcbgantry.job import PlanOptions, run_plan
+from pcbgantry.machine import default_machine, from_dict
+
+BLINKY = SAMPLES / "blinky"
+TOP = [BLINKY / "blinky-F_Cu.gbr", BLINKY / "blinky-Edge_Cuts.gbr"]
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "pcbgantry", *map(str, args)], capture_output=True, text=True)
+
+
+# A machine whose X and Y motors are far too weak for the default limits: k_t a twentieth of
+# the default, so the pull-out torque is 0.0295 N m against the ~0.04 N m the moves need.
+WEAK = '[axes.x.motor]\ntorque_constant_Nm_A = 0.01475\n[axes.y.motor]\ntorque_constant_Nm_A = 0.01475\n'
+
+
+def test_report_files_and_summary_contract(tmp_path):
+    out = tmp_path / "rep"
+    r = run("report", *TOP, "-o", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    for name in ("report.html", "dynamics.csv", "summary.json"):
+        assert (out / name).stat().st_size > 0
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 4 and "<script" not in html
+    s = json.loads((out / "summary.json").read_text())
+    assert [a["axis"] for a in s["axes"]] == ["X", "Y", "Z"]
+    for a in s["axes"]:
+        for key in ("peak_force_N", "rms_force_N", "peak_power_W", "energy_mech_J", "energy_elec_J",
+                    "feasible", "infeasible_moves"):
+            assert key in a
+    assert s["feasible"] is True
+    with open(out / "dynamics.csv") as fh:
+        header = next(csv.reader(fh))
+    for col in ("t_s", "q1_mm", "q2_mm", "q3_mm", "qd1_mm_s", "qdd3_mm_s2", "F1_N", "F2_N", "F3_N",
+                "P1_W", "P2_W", "P3_W", "tau1_Nm", "i1_A", "Pe1_W"):
+        assert col in header
+
+
+def test_dynamics_csv_force_matches_newton(tmp_path):
+    """F3 in dynamics.csv against m3 q3'' + v3 q3' + m3 g computed here from its own columns."""
+    out = tmp_path / "rep"
+    assert run("report", *TOP, "-o", out, "--quiet", "--rate", "500").returncode == 0
+    d = np.genfromtxt(out / "dynamics.csv", delimiter=",", names=True)
+    m = default_machine()
+    m3, v3 = m.carried_mass_kg(2), m.axes[2].viscous_Ns_m
+    F3 = m3 * d["qdd3_mm_s2"] / 1e3 + v3 * d["qd3_mm_s"] / 1e3 + m3 * m.gravity_m_s2
+    assert np.allclose(d["F3_N"], F3, rtol=1e-7, atol=1e-9)
+    M1 = m.carried_mass_kg(0)
+    F1 = M1 * d["qdd1_mm_s2"] / 1e3 + m.axes[0].viscous_Ns_m * d["qd1_mm_s"] / 1e3
+    assert np.allclose(d["F1_N"], F1, rtol=1e-7, atol=1e-9)
+
+
+def test_report_from_plan_directory(tmp_path):
+    plan_dir = tmp_path / "plan"
+    assert run("plan", *TOP, "-o", plan_dir, "--quiet").returncode == 0
+    recorded = json.loads((plan_dir / "summary.json").read_text())["cycle_time_s"]
+    job = load_plan_dir(str(plan_dir), default_machine())
+    # moves.csv keeps 6 decimals: the re-timed cycle agrees to the rounding of the coordinates
+    assert job.plan.cycle_time == pytest.approx(recorded, rel=1e-5)
+    out = tmp_path / "rep"
+    r = run("report", plan_dir, "-o", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "summary.json").read_text())["cycle_time_s"] == pytest.approx(recorded, rel=1e-5)
+
+
+def test_foreign_plan_directory_is_an_input_error(tmp_path):
+    d = tmp_path / "old"
+    d.mkdir()
+    (d / "summary.json").write_text(json.dumps({"format": "pcbgantry-plan/0", "n_moves": 1}))
+    (d / "moves.csv").write_text("index,kind\n")
+    out = tmp_path / "rep"
+    r = run("report", d, "-o", out)
+    assert r.returncode == 2 and "format" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_infeasible_plan_is_a_verdict_and_limit_by_motors_fixes_it(tmp_path):
+    mfile = tmp_path / "weak.toml"
+    mfile.write_text(WEAK)
+    out = tmp_path / "rep"
+    r = run("report", *TOP, "-o", out, "--quiet", "--machine", mfile)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["feasible"] is False and s["infeasible_moves"] > 0 and s["worst_moves"]
+    assert not s["axes"][0]["feasible"] and s["axes"][0]["infeasible_moves"] > 0
+    assert "NOT feasible" in (out / "report.html").read_text()
+
+    out2 = tmp_path / "rep2"
+    r = run("report", *TOP, "-o", out2, "--quiet", "--machine", mfile, "--limit-by-motors")
+    assert r.returncode == 0, r.stderr
+    s2 = json.loads((out2 / "summary.json").read_text())
+    assert s2["feasible"] is True, s2["worst_moves"][:3]
+    lr = s2["limit_by_motors"]
+    assert lr["moves_lowered"] > 0 and lr["cycle_time_after_s"] > lr["cycle_time_before_s"]
+    assert s2["cycle_time_s"] == pytest.approx(lr["cycle_time_after_s"])
+
+
+def test_limit_by_motors_leaves_a_feasible_plan_alone():
+    job = run_plan([str(p) for p in TOP], default_machine(), PlanOptions(limit_by_motors=True))
+    assert job.limit_report["moves_lowered"] == 0
+    assert job.limit_report["cycle_time_after_s"] == job.limit_report["cycle_time_before_s"]
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[axes.x]\nlink_mass_kg = -0.5\n", "link_mass_kg"),
+    ("[axes.y.motor]\ntorque_constant_Nm_A = 0\n", "torque_constant_Nm_A"),
+    ("[axes.z.motor]\nwinding_resistance_ohm = 0\n", "winding_resistance_ohm"),
+])
+def test_bad_machine_for_dynamics(tmp_path, text, words):
+    mfile = tmp_path / "m.toml"
+    mfile.write_text(text)
+    out = tmp_path / "rep"
+    r = run("report", *TOP, "-o", out, "--machine", mfile)
+    assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("profile", ["rest", "lookahead"])
+def test_energy_balance_on_a_real_plan(profile):
+    """The integral of F q' equals the change of kinetic and potential energy plus the viscous
+    loss, on the sample board's plan (issue 4, section 3). Each profile piece is a polynomial
+    (v of degree <= 2), so 4-point Gauss-Legendre on every piece integrates F q' and V q'^2
+    exactly: the balance holds to rounding, not to a sampling error.
+
+    With look-ahead a corner is taken at the junction speed, so each axis's velocity steps
+    there (as in GRBL and Klipper): the kinetic change is then summed move by move, entry to
+    exit, since the step's impulse is not part of F."""
+    from pcbgantry.dynamics import inverse_dynamics
+
+    m = default_machine()
+    job = run_plan([str(p) for p in TOP], m, PlanOptions(profile=profile))
+    plan = job.plan
+    prof = plan.profile
+    x, w = np.polynomial.legendre.leggauss(4)
+    dur = prof.phase_durations()  # (N, 5)
+    start = prof.phase_starts()
+    row = np.repeat(np.arange(len(plan)), 5 * 4)
+    t_local = (start[..., None] + (x + 1) / 2 * dur[..., None]).ravel()
+    weight = (w * dur[..., None] / 2).ravel()
+    _, v, a, j = prof.evaluate(row, t_local)
+    u = plan.u[row]
+    qd, qdd, qddd = v[:, None] * u / 1e3, a[:, None] * u / 1e3, j[:, None] * u / 1e3
+    loads = inverse_dynamics(m, plan.t_start[row] + t_local, qd, qdd, qddd, motors=False)
+    work = (weight[:, None] * loads.force_N * qd).sum(0)
+    Mk = np.array(m.carried_masses_kg)
+    V = np.array([ax.viscous_Ns_m for ax in m.axes])
+    v0 = plan.v_entry[:, None] * plan.u / 1e3
+    v1 = plan.v_exit[:, None] * plan.u / 1e3
+    kinetic = 0.5 * Mk * (v1 ** 2 - v0 ** 2).sum(0)
+    dz = (plan.end[-1, 2] - plan.start[0, 2]) / 1e3
+    potential = np.array([0.0, 0.0, Mk[2] * m.gravity_m_s2 * dz])
+    viscous = V * (weight[:, None] * qd * qd).sum(0)
+    assert work == pytest.approx(kinetic + potential + viscous, rel=1e-6, abs=1e-12)
