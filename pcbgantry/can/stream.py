@@ -1,0 +1,755 @@
+"""The host: set the drives up over SDO, then stream CSP targets from one loop with absolute deadlines.
+
+Per cycle: each axis's target at that instant -> RPDO1 (controlword + target position) per axis,
+then one SYNC; the drives answer TPDO1 (statusword + position actual), checked every cycle.
+One loop does it all (canopen's separate ``rpdo.start()`` / ``sync.start()`` threads drift in
+phase), and every frame in and out goes through it, so the log is complete by construction.
+
+Watchdogs: statusword fault bit or a drive leaving Operation enabled, EMCY, heartbeat loss,
+missing feedback, following error beyond a limit. Any of them: quick stop on all axes, stop,
+and return a summary with ``ok = False`` and the reason (``exit_code`` 1). A layout whose
+computed bus load is above the limit, or a drive that does not set up, raises ``StreamError``
+before anything moves.
+
+The SDO client and state machine here are our own (a few expedited transfers on the same bus and
+loop); canopen's BaseNode402 is used in the tests as the independent client of the drive.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+import threading
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import can
+import numpy as np
+
+from . import protocol as p
+
+
+class StreamError(RuntimeError):
+    """The stream could not start: a refused layout or a drive that did not set up."""
+
+
+class BusLoadError(StreamError):
+    pass
+
+
+class SdoAbortError(StreamError):
+    def __init__(self, node: int, index: int, sub: int, code: int):
+        super().__init__(f"node {node}: SDO 0x{index:04X}:{sub} aborted with 0x{code:08X}")
+        self.node, self.index, self.sub, self.code = node, index, sub, code
+
+
+# ----------------------------------------------------------------------------------------------
+# What to stream
+
+
+@dataclass(frozen=True)
+class TrajectorySource:
+    """Target positions of the axes in mm as a function of time, over [0, duration_s]."""
+
+    targets_at: Callable[[float], Sequence[float]]
+    duration_s: float
+    sample: Callable[[np.ndarray], np.ndarray] | None = None  # vectorised targets_at, optional
+
+    def sample_many(self, t_s: np.ndarray) -> np.ndarray:
+        """Targets at many instants, (n, axes) mm."""
+        if self.sample is not None:
+            return np.asarray(self.sample(t_s), dtype=float)
+        return np.array([list(self.targets_at(float(t))) for t in t_s], dtype=float)
+
+    @classmethod
+    def from_arrays(cls, t_s, xyz_mm) -> "TrajectorySource":
+        """Linear interpolation of samples (t_s (n,), xyz_mm (n, axes)); held at the ends."""
+        t = np.asarray(t_s, dtype=float)
+        q = np.asarray(xyz_mm, dtype=float)
+        if t.ndim != 1 or q.ndim != 2 or q.shape[0] != t.shape[0] or t.shape[0] < 1:
+            raise ValueError("need t_s of shape (n,) and xyz_mm of shape (n, axes)")
+        if np.any(np.diff(t) < 0):
+            raise ValueError("t_s must not decrease")
+        t0 = float(t[0])
+        cols = [q[:, i].copy() for i in range(q.shape[1])]
+        ts = t - t0
+
+        def at(time_s: float) -> list[float]:
+            return [float(np.interp(time_s, ts, c)) for c in cols]
+
+        def many(times: np.ndarray) -> np.ndarray:
+            return np.stack([np.interp(times, ts, c) for c in cols], axis=1)
+
+        return cls(at, float(ts[-1]), many)
+
+    @classmethod
+    def from_trajectory(cls, trajectory, machine=None) -> "TrajectorySource":
+        """From a sampled joint trajectory (``pcbgantry.trajectory.Trajectory``: ``.t`` s, ``.q``
+        (n, 3) m), through the machine's kinematics to machine X, Y, Z in mm (design.md section 2:
+        X = d + q1, Y = q2, Z = q3)."""
+        q_mm = np.asarray(trajectory.q, dtype=float) * 1000.0
+        if machine is not None:
+            from pcbgantry import kinematics
+
+            q_mm = np.asarray(kinematics.for_machine(machine, "mm").forward(q_mm), dtype=float)
+        return cls.from_arrays(np.asarray(trajectory.t, dtype=float), q_mm)
+
+
+# ----------------------------------------------------------------------------------------------
+# What comes back
+
+
+@dataclass
+class StreamSummary:
+    ok: bool
+    reason: str | None
+    fast: bool
+    period_s: float
+    nodes: list[int]
+    cycles: int = 0
+    planned_cycles: int = 0
+    deadline_misses: int = 0
+    jitter_p50_ms: float | None = None
+    jitter_p99_ms: float | None = None
+    jitter_max_ms: float | None = None
+    max_following_error_mm: list[float] = field(default_factory=list)
+    max_following_error_increments: list[int] = field(default_factory=list)
+    max_torque_Nm: list[float] = field(default_factory=list)
+    final_target_mm: list[float] = field(default_factory=list)
+    final_position_mm: list[float] = field(default_factory=list)
+    final_statusword: list[int] = field(default_factory=list)
+    bus_load_min: float = 0.0
+    bus_load_max: float = 0.0
+    frames_sent: int = 0
+    frames_received: int = 0
+    wall_s: float = 0.0  # setup included
+    loop_s: float = 0.0  # the cycle loop alone
+    plan_s: float = 0.0
+    log_path: str | None = None
+    fault_node: int | None = None
+    fault_cycle: int | None = None
+    emcy: list[dict] = field(default_factory=list)
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.ok else 1
+
+    @property
+    def speed_vs_real_time(self) -> float:
+        """Plan time streamed per second of the cycle loop."""
+        return self.cycles * self.period_s / self.loop_s if self.loop_s > 0 else math.inf
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["exit_code"] = self.exit_code
+        d["speed_vs_real_time"] = self.speed_vs_real_time
+        return d
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+
+class _Trip(Exception):
+    def __init__(self, reason: str, node: int | None = None):
+        super().__init__(reason)
+        self.reason, self.node = reason, node
+
+
+_EMCY_NAMES = {
+    p.EMCY_FOLLOWING_ERROR: "following error",
+    p.EMCY_RPDO_TIMEOUT: "RPDO timeout",
+    p.EMCY_PDO_LENGTH: "PDO length error",
+    p.EMCY_PDO_LENGTH_EXCEEDED: "PDO length exceeded",
+    p.EMCY_STEP_LOSS: "step loss",
+}
+
+
+def open_bus(interface: str | None = None, channel: str | None = None, **kwargs) -> can.BusABC:
+    """Any python-can interface by name and channel; with None, python-can's config file and
+    environment (CAN_INTERFACE, CAN_CHANNEL) decide."""
+    return can.Bus(channel=channel, interface=interface, **kwargs)
+
+
+# ----------------------------------------------------------------------------------------------
+# The host
+
+
+def _log_channel(name) -> str:
+    """The channel as logs name it: an interface-like name ("vcan0", "can1") or "can0". (BLF and
+    ASC number channels from the name's trailing digits, so a random virtual channel name will not do.)"""
+    if isinstance(name, int):
+        return f"can{name}"
+    if isinstance(name, str) and re.fullmatch(r"[A-Za-z_]{0,12}\d{1,2}", name):
+        return name
+    return "can0"
+
+
+_TPDO1_DLC = p.TPDO1.dlc
+_TPDO2_DLC = p.TPDO2.dlc
+
+
+class _Host:
+    """Frames in and out, the log, the SDO client and what the drives last said."""
+
+    def __init__(self, bus: can.BusABC, nodes: tuple[int, ...], log_path: str | None,
+                 channel_name: str | None, sdo_timeout: float = 0.5,
+                 peer: Callable[[], object] | None = None):
+        self.bus = bus
+        self.peer = peer  # an in-process drive simulator's service(), run before waiting
+        self.sdo_timeout = sdo_timeout
+        self.nodes = nodes
+        self.channel_name = _log_channel(channel_name or getattr(bus, "channel_id", None)
+                                         or getattr(bus, "channel", None))
+        self.logger = can.Logger(str(log_path)) if log_path else None
+        self.sent = 0
+        self.received = 0
+        self.tpdo1_cob = {p.TPDO1.cob_id(n): n for n in nodes}
+        self.tpdo2_cob = {p.TPDO2.cob_id(n): n for n in nodes}
+        self.emcy_cob = {p.EMCY_BASE + n: n for n in nodes}
+        self.hb_cob = {p.HEARTBEAT_BASE + n: n for n in nodes}
+        self.sdo_cob = {p.SDO_TX_BASE + n: n for n in nodes}
+        self.statusword = {n: 0 for n in nodes}
+        self.position = {n: 0 for n in nodes}
+        # TPDO1 not yet checked: (answer number, statusword, position). A drive answers every SYNC
+        # in order, so the i-th TPDO1 of the stream answers the i-th SYNC, late or not.
+        self.feedback = {n: deque() for n in nodes}
+        self.tpdo1_seq = {n: 0 for n in nodes}
+        self.velocity = {n: 0 for n in nodes}
+        self.torque = {n: 0 for n in nodes}
+        self.heartbeat_t = {n: None for n in nodes}
+        self.nmt_state = {n: None for n in nodes}
+        self.bootups: list[int] = []
+        self.emcy: list[tuple[int, int, int, float]] = []  # node, code, register, time
+        self.sdo_reply: dict[int, bytes] = {}
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self.logger.stop()
+            self.logger = None
+
+    def send(self, can_id: int, data: bytes = b"") -> None:
+        msg = p.frame(can_id, data, timestamp=time.time(), channel=self.channel_name, is_rx=False)
+        if self.logger is not None:
+            self.logger.on_message_received(msg)  # logged as sent, even if the bus then drops it
+        self.bus.send(msg)
+        self.sent += 1
+
+    def pump(self, timeout: float) -> can.Message | None:
+        if self.peer is None:
+            msg = self.bus.recv(timeout)
+        else:
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                self.peer()  # co-simulation: let the drives answer what is queued for them
+                msg = self.bus.recv(0.0 if not timeout else min(timeout, 0.001))
+        if msg is None:
+            return None
+        # Not filtered on is_rx: socketcan marks every frame from another local process (a drive
+        # simulator on the same vcan0) is_rx = False. Our own frames do not come back
+        # (receive_own_messages is off by default).
+        self.received += 1
+        if self.logger is not None:
+            msg.channel = self.channel_name  # one channel name for both directions in the log
+            msg.is_rx = True  # received by the host, whoever sent it
+            self.logger.on_message_received(msg)
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return msg
+        cid = msg.arbitration_id
+        data = msg.data
+        if cid in self.tpdo1_cob:
+            if len(data) == _TPDO1_DLC:
+                n = self.tpdo1_cob[cid]
+                sw, pos = p.unpack_tpdo1(bytes(data))
+                self.statusword[n], self.position[n] = sw, pos
+                self.feedback[n].append((self.tpdo1_seq[n], sw, pos))
+                self.tpdo1_seq[n] += 1
+        elif cid in self.tpdo2_cob:
+            if len(data) == _TPDO2_DLC:
+                n = self.tpdo2_cob[cid]
+                self.velocity[n], self.torque[n] = p.unpack_tpdo2(bytes(data))
+        elif cid in self.hb_cob:
+            n = self.hb_cob[cid]
+            self.heartbeat_t[n] = time.monotonic()
+            state = data[0] if data else None
+            if state == p.NMT_STATE_BOOTUP:
+                self.bootups.append(n)
+            self.nmt_state[n] = state
+        elif cid in self.emcy_cob:
+            code, reg = p.unpack_emcy(bytes(data))
+            self.emcy.append((self.emcy_cob[cid], code, reg, msg.timestamp))
+        elif cid in self.sdo_cob:
+            self.sdo_reply[self.sdo_cob[cid]] = bytes(data)
+        return msg
+
+    def drain(self, until: float) -> None:
+        """Take frames until the perf_counter instant ``until``."""
+        while True:
+            remaining = until - time.perf_counter()
+            if remaining <= 0:
+                # whatever is already queued, without waiting
+                while self.pump(0.0) is not None:
+                    pass
+                return
+            self.pump(remaining)
+
+    # ---------------------------------------------------------------- SDO client (expedited + segmented upload)
+
+    def _sdo(self, node: int, request: bytes, timeout: float) -> bytes:
+        self.sdo_reply.pop(node, None)
+        self.send(p.SDO_RX_BASE + node, request)
+        deadline = time.perf_counter() + timeout
+        while node not in self.sdo_reply:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                raise StreamError(f"node {node}: no SDO answer within {timeout:g} s (is the drive there?)")
+            self.pump(remaining)
+        reply = self.sdo_reply.pop(node)
+        if reply[0] == 0x80:
+            index, sub, code = struct.unpack_from("<HBI", reply, 1)
+            raise SdoAbortError(node, index, sub, code)
+        return reply
+
+    def download(self, node: int, index: int, sub: int, value: int, fmt: str, timeout: float | None = None) -> None:
+        timeout = timeout or self.sdo_timeout
+        data = struct.pack("<" + fmt, value)
+        cmd = 0x23 | ((4 - len(data)) << 2)
+        reply = self._sdo(node, struct.pack("<BHB", cmd, index, sub) + data.ljust(4, b"\0"), timeout)
+        if reply[0] >> 5 != 3:
+            raise StreamError(f"node {node}: unexpected SDO answer {reply.hex()} to 0x{index:04X}:{sub}")
+
+    def upload(self, node: int, index: int, sub: int = 0, timeout: float | None = None) -> bytes:
+        timeout = timeout or self.sdo_timeout
+        reply = self._sdo(node, struct.pack("<BHBI", 0x40, index, sub, 0), timeout)
+        cmd = reply[0]
+        if cmd >> 5 != 2:
+            raise StreamError(f"node {node}: unexpected SDO answer {reply.hex()} to 0x{index:04X}:{sub}")
+        if cmd & 0x02:  # expedited
+            n = 4 - ((cmd >> 2) & 0x03) if cmd & 0x01 else 4
+            return reply[4:4 + n]
+        out = b""
+        toggle = 0
+        while True:
+            seg = self._sdo(node, bytes([0x60 | (toggle << 4)]) + bytes(7), timeout)
+            out += seg[1:8 - ((seg[0] >> 1) & 0x07)]
+            toggle ^= 1
+            if seg[0] & 0x01:
+                return out
+
+    def upload_int(self, node: int, index: int, sub: int, fmt: str) -> int:
+        raw = self.upload(node, index, sub)
+        return struct.unpack("<" + fmt, raw[:struct.calcsize("<" + fmt)].ljust(struct.calcsize("<" + fmt), b"\0"))[0]
+
+    def nmt(self, command: int, node: int) -> None:
+        self.send(p.NMT_COB_ID, bytes([command, node]))
+
+
+def _configure_pdo(host: _Host, node: int, layout: p.PdoLayout) -> None:
+    """CiA 301 order: invalidate, set the type, clear the map, write entries, count, validate."""
+    cob = layout.cob_id(node)
+    host.download(node, layout.comm_index, 1, cob | p.COB_ID_INVALID, "I")
+    host.download(node, layout.comm_index, 2, layout.transmission_type, "B")
+    host.download(node, layout.map_index, 0, 0, "B")
+    for i, obj in enumerate(layout.objects, start=1):
+        host.download(node, layout.map_index, i, obj.mapping, "I")
+    host.download(node, layout.map_index, 0, len(layout.objects), "B")
+    host.download(node, layout.comm_index, 1, cob, "I")
+
+
+def _disable_pdo(host: _Host, node: int, comm_index: int, base: int) -> None:
+    try:
+        host.download(node, comm_index, 1, (base + node) | p.COB_ID_INVALID, "I")
+    except SdoAbortError as e:
+        if e.code not in (p.SDO_ABORT_NO_OBJECT, p.SDO_ABORT_NO_SUBINDEX):
+            raise
+
+
+def _wait_state(host: _Host, node: int, want: str, timeout: float) -> int:
+    deadline = time.perf_counter() + timeout
+    while True:
+        sw = host.upload_int(node, p.OD_STATUSWORD, 0, "H")
+        if p.state_of(sw) == want:
+            return sw
+        if time.perf_counter() > deadline:
+            raise StreamError(f"node {node}: statusword 0x{sw:04X} ({p.state_of(sw)}), wanted {want}")
+        time.sleep(0.002)
+
+
+def _setup_node(host: _Host, node: int, period_s: float, heartbeat_ms: int, window_inc: int,
+                start_inc: int, start_tolerance_inc: int, state_timeout: float) -> int:
+    """NMT, SDO configuration, CSP, state machine to Operation enabled. Returns the rated torque (mN m)."""
+    host.nmt(p.NMT_PRE_OPERATIONAL, node)
+    device_type = host.upload_int(node, p.OD_DEVICE_TYPE, 0, "I")
+    if device_type & 0xFFFF != p.DEVICE_TYPE_CIA402:
+        raise StreamError(f"node {node}: device type 0x{device_type:08X} is not a CiA 402 drive")
+    modes = host.upload_int(node, p.OD_SUPPORTED_DRIVE_MODES, 0, "I")
+    if not modes & p.SUPPORTED_MODE_CSP_BIT:
+        raise StreamError(f"node {node}: 0x6502 = 0x{modes:08X} does not offer cyclic synchronous position")
+    for layout in p.CSP_PDOS:
+        _configure_pdo(host, node, layout)
+    used_rx = {l.number for l in p.CSP_PDOS if l.direction == "rx"}
+    used_tx = {l.number for l in p.CSP_PDOS if l.direction == "tx"}
+    for k in range(1, 5):  # other PDOs off, so the bus carries exactly the computed layout
+        if k not in used_rx:
+            _disable_pdo(host, node, p.OD_RPDO_COMM + k - 1, (p.RPDO1_BASE + 0x100 * (k - 1)))
+        if k not in used_tx:
+            _disable_pdo(host, node, p.OD_TPDO_COMM + k - 1, (p.TPDO1_BASE + 0x100 * (k - 1)))
+    value, index = p.interpolation_period(period_s)
+    host.download(node, p.OD_INTERPOLATION_PERIOD, 1, value, "B")
+    host.download(node, p.OD_INTERPOLATION_PERIOD, 2, index, "b")
+    host.download(node, p.OD_CYCLE_PERIOD, 0, int(round(period_s * 1e6)), "I")
+    host.download(node, p.OD_HEARTBEAT_TIME, 0, heartbeat_ms, "H")
+    host.download(node, p.OD_FOLLOWING_ERROR_WINDOW, 0, window_inc, "I")
+    host.download(node, p.OD_FOLLOWING_ERROR_TIMEOUT, 0, 0, "H")
+    host.download(node, p.OD_MODES_OF_OPERATION, 0, p.MODE_CSP, "b")
+    mode = host.upload_int(node, p.OD_MODES_DISPLAY, 0, "b")
+    if mode != p.MODE_CSP:
+        raise StreamError(f"node {node}: modes of operation display is {mode}, not 8 (CSP)")
+    try:
+        rated = host.upload_int(node, p.OD_MOTOR_RATED_TORQUE, 0, "I")
+    except SdoAbortError:
+        rated = 0
+    actual = host.upload_int(node, p.OD_POSITION_ACTUAL, 0, "i")
+    if abs(actual - start_inc) > start_tolerance_inc:
+        raise StreamError(f"node {node}: position actual {actual} increments, the plan starts at "
+                          f"{start_inc}: move the axis to the start first")
+    host.nmt(p.NMT_START, node)
+    sw = host.upload_int(node, p.OD_STATUSWORD, 0, "H")
+    if p.state_of(sw) in ("FAULT", "FAULT REACTION ACTIVE"):
+        host.download(node, p.OD_CONTROLWORD, 0, p.CW_DISABLE_VOLTAGE, "H")
+        host.download(node, p.OD_CONTROLWORD, 0, p.CW_FAULT_RESET, "H")  # rising edge of bit 7
+        _wait_state(host, node, "SWITCH ON DISABLED", state_timeout)
+    elif p.state_of(sw) not in ("SWITCH ON DISABLED", "READY TO SWITCH ON"):
+        host.download(node, p.OD_CONTROLWORD, 0, p.CW_DISABLE_VOLTAGE, "H")
+        _wait_state(host, node, "SWITCH ON DISABLED", state_timeout)
+    for cw, want in ((p.CW_SHUTDOWN, "READY TO SWITCH ON"), (p.CW_SWITCH_ON, "SWITCHED ON"),
+                     (p.CW_ENABLE_OPERATION, "OPERATION ENABLED")):
+        host.download(node, p.OD_CONTROLWORD, 0, cw, "H")
+        _wait_state(host, node, want, state_timeout)
+    return rated
+
+
+def stream(bus: can.BusABC, source: TrajectorySource, machine=None, period_s: float = 0.002,
+           log_path: str | Path | None = None, fast: bool = False,
+           nodes: Iterable[int] = p.AXIS_NODES, *,
+           following_error_mm: float = 1.0, host_following_error_mm: float | None = None,
+           heartbeat_ms: int = 100, heartbeat_timeout_s: float | None = None,
+           missing_feedback_cycles: int | None = None, feedback_timeout_s: float = 0.1,
+           bitrate: int = 1_000_000, bus_load_limit: float = p.BUS_LOAD_LIMIT,
+           settle_s: float = 0.5, settle_increments: int = 1, start_tolerance_mm: float = 0.5,
+           quick_stop_cycles: int = 100, state_timeout_s: float = 0.5, sdo_timeout_s: float = 0.5,
+           channel_name: str | None = None, fast_window: int = 1,
+           stop_event: threading.Event | None = None,
+           on_cycle: Callable[[], object] | None = None) -> StreamSummary:
+    """Stream ``source`` to one CiA 402 drive per axis over ``bus`` in CSP and return a summary.
+
+    ``fast``: lockstep without sleeping (each cycle waits for its feedback) instead of real time.
+    ``following_error_mm``: the drives' window 0x6065; the host trips at
+    ``host_following_error_mm`` (default twice the window). The stream holds the final target
+    after the plan until every axis is within ``settle_increments`` (or ``settle_s`` passed), then
+    disables operation. ``stop_event`` set (SIGINT) -> quick stop, ``ok = False``.
+    ``missing_feedback_cycles``: consecutive cycles without TPDO1 from a drive before the stream
+    stops (default 2 in fast mode, 3 in real time).
+    ``fast_window``: in fast mode, how many cycles may be in flight before the host waits for the
+    oldest one's feedback (1 = strict lockstep; more hides the thread hand-over, and the drives see
+    the same frames, so the result is the same; watchdogs notice up to window - 1 cycles later).
+    ``on_cycle``: called after every frame the host sends when it then waits for an answer
+    (in-process lockstep co-simulation: ``on_cycle=DriveSimulator(...).service`` with no drive
+    thread, so fast mode costs no thread hand-over).
+    Raises StreamError (BusLoadError) when the layout or the setup is refused.
+    """
+    if machine is None:
+        from pcbgantry.machine import default_machine
+
+        machine = default_machine()
+    nodes = tuple(nodes)
+    scales = p.axis_scales(machine, nodes)
+    if len(scales) != len(nodes):
+        raise StreamError(f"{len(nodes)} nodes for {len(machine.axes)} axes")
+    if period_s <= 0:
+        raise StreamError("the cycle period must be positive")
+    load = p.csp_bus_load(len(nodes), period_s, p.CSP_PDOS, heartbeat_ms, bitrate)
+    if load.max > bus_load_limit:
+        raise BusLoadError(
+            f"the CSP layout at {period_s * 1e3:g} ms on {len(nodes)} axes loads the bus "
+            f"{load.min:.0%}-{load.max:.0%} at {bitrate / 1e6:g} Mbit/s, above the "
+            f"{bus_load_limit:.0%} limit: lengthen the cycle")
+    if missing_feedback_cycles is None:
+        # fast: each cycle already waited feedback_timeout_s for its answers; real time: one more
+        # cycle of grace for a drive whose answer straddles the next deadline
+        missing_feedback_cycles = 2 if fast else 3
+    hb_timeout = heartbeat_timeout_s if heartbeat_timeout_s is not None else (
+        3.5 * heartbeat_ms / 1000.0 if heartbeat_ms else math.inf)
+    host_fe_mm = host_following_error_mm if host_following_error_mm is not None else 2.0 * following_error_mm
+    host_fe_inc = [s.to_increments(host_fe_mm) for s in scales]
+
+    summary = StreamSummary(ok=False, reason=None, fast=fast, period_s=period_s, nodes=list(nodes),
+                            bus_load_min=load.min, bus_load_max=load.max,
+                            log_path=str(log_path) if log_path else None, plan_s=source.duration_s)
+    host = _Host(bus, nodes, str(log_path) if log_path else None, channel_name, sdo_timeout_s, on_cycle)
+    wall0 = time.perf_counter()
+    try:
+        start = list(source.targets_at(0.0))
+        if len(start) < len(nodes):
+            raise StreamError(f"the trajectory has {len(start)} axes, {len(nodes)} nodes given")
+        rated = {}
+        try:
+            for s, x0 in zip(scales, start):
+                rated[s.node] = _setup_node(host, s.node, period_s, heartbeat_ms,
+                                            s.to_increments(following_error_mm), s.to_increments(x0),
+                                            s.to_increments(start_tolerance_mm), state_timeout_s)
+        except StreamError:
+            for n in rated:  # the drives already enabled go back to SWITCH ON DISABLED
+                try:
+                    host.download(n, p.OD_CONTROLWORD, 0, p.CW_DISABLE_VOLTAGE, "H")
+                except StreamError:
+                    pass
+            raise
+        now = time.monotonic()
+        for n in nodes:
+            host.heartbeat_t[n] = now  # the consumer timer starts with the stream
+            # Heartbeats sent before a drive took NMT start came in before its last SDO answer
+            # (one FIFO per drive), so from here on the heartbeat state is current.
+            host.nmt_state[n] = None
+        host.bootups.clear()
+        host.emcy.clear()
+        for n in nodes:
+            host.feedback[n].clear()
+            host.tpdo1_seq[n] = 0
+        _run(host, summary, source, scales, period_s, fast, host_fe_inc, hb_timeout,
+             missing_feedback_cycles, feedback_timeout_s, settle_s, settle_increments,
+             quick_stop_cycles, stop_event, rated, fast_window)
+    finally:
+        summary.frames_sent = host.sent
+        summary.frames_received = host.received
+        summary.wall_s = time.perf_counter() - wall0
+        summary.emcy = [{"node": n, "error_code": f"0x{c:04X}", "error_register": f"0x{r:02X}",
+                         "meaning": _EMCY_NAMES.get(c, "")} for n, c, r, _ in host.emcy]
+        host.close()
+    return summary
+
+
+def _run(host: _Host, summary: StreamSummary, source: TrajectorySource, scales, period_s: float,
+         fast: bool, host_fe_inc: list[int], hb_timeout: float, missing_limit: int,
+         feedback_timeout: float, settle_s: float, settle_inc: int, quick_stop_cycles: int,
+         stop_event: threading.Event | None, rated: dict[int, int], window: int) -> None:
+    nodes = [s.node for s in scales]
+    n_axes = len(nodes)
+    plan_cycles = int(math.floor(source.duration_s / period_s + 1e-9)) + 1  # t = 0 .. duration
+    settle_cycles = max(1, int(math.ceil(settle_s / period_s)))
+    summary.planned_cycles = plan_cycles
+    window = max(1, window) if fast else 1
+    ipm = np.array([s.increments_per_mm for s in scales])
+    max_fe = [0] * n_axes
+    max_torque = [0.0] * n_axes
+    missing = [0] * n_axes
+    lateness: list[float] = []
+    pending: deque[int] = deque()  # cycles whose TPDO1 is not checked yet
+    history: dict[int, list[int]] = {}  # cycle -> targets sent, the last 256 cycles
+    sent_at: dict[int, float] = {}  # cycle -> when its SYNC went out
+    last_targets: list[int] | None = None
+    rpdo_ids = [p.RPDO1.cob_id(n) for n in nodes]
+    final = [s.to_increments(x) for s, x in zip(scales, source.targets_at(source.duration_s))]
+    chunk_len = 1024
+    chunk = {"no": -1, "targets": []}
+
+    def plan_targets(k: int) -> list[int]:
+        """Targets of cycle k, sampled vectorised a chunk of cycles at a time."""
+        no = k // chunk_len
+        if no != chunk["no"]:
+            ks = np.arange(no * chunk_len, min((no + 1) * chunk_len, plan_cycles))
+            q = source.sample_many(np.minimum(ks * period_s, source.duration_s))[:, :n_axes]
+            chunk["no"], chunk["targets"] = no, np.rint(q * ipm).astype(np.int64).tolist()
+        return chunk["targets"][k - no * chunk_len]
+
+    def take(n: int, j: int):
+        """The answer of node n to cycle j (fast), or its newest answer (real time)."""
+        q = host.feedback[n]
+        if fast:
+            while q and q[0][0] < j:
+                q.popleft()  # an answer to a cycle already counted as missing
+            return q.popleft() if q and q[0][0] == j else None
+        if not q:
+            return None
+        item = q[-1]
+        q.clear()
+        return item if item[0] in history else None
+
+    def check_feedback(j: int) -> bool:
+        """Check the TPDO1 answers to cycle j; True when every axis is settled on its target."""
+        settled = True
+        for i, n in enumerate(nodes):
+            item = take(n, j)
+            if item is None:
+                if not fast and time.perf_counter() - sent_at.get(j, 0.0) < 0.5 * period_s:
+                    # sent late (catching up after a stall): the drive has not had the time to answer
+                    settled = False
+                    continue
+                missing[i] += 1
+                settled = False
+                if missing[i] >= missing_limit:
+                    raise _Trip(f"node {n}: no TPDO1 for {missing[i]} cycles (feedback lost)", n)
+                continue
+            missing[i] = 0
+            seq, sw, pos = item
+            if sw & p.SW_FAULT:
+                raise _Trip(f"node {n}: fault (statusword 0x{sw:04X})", n)
+            if sw & 0x6F != 0x27:
+                raise _Trip(f"node {n}: left operation enabled (statusword 0x{sw:04X}, {p.state_of(sw)})", n)
+            fe = history[seq][i] - pos
+            if abs(fe) > max_fe[i]:
+                max_fe[i] = abs(fe)
+                if abs(fe) > host_fe_inc[i]:
+                    raise _Trip(f"node {n}: following error {scales[i].to_mm(fe):.3f} mm "
+                                f"(limit {scales[i].to_mm(host_fe_inc[i]):.3f} mm)", n)
+            if abs(fe) > settle_inc:
+                settled = False
+            t = abs(host.torque[n]) * rated.get(n, 0) / 1e6
+            if t > max_torque[i]:
+                max_torque[i] = t
+        return settled
+
+    def check_events() -> None:
+        if host.emcy:
+            n, code, reg, _ = host.emcy[0]
+            if code != p.EMCY_ERROR_RESET:
+                name = _EMCY_NAMES.get(code, "")
+                raise _Trip(f"node {n}: EMCY 0x{code:04X}{' (' + name + ')' if name else ''}", n)
+            host.emcy.pop(0)
+        if host.bootups:
+            raise _Trip(f"node {host.bootups[0]}: boot-up during the stream (drive reset)", host.bootups[0])
+        now = time.monotonic()
+        if any(now - host.heartbeat_t[n] > hb_timeout for n in nodes):
+            while host.pump(0.0) is not None:  # decide on everything that has arrived
+                pass
+        for n in nodes:
+            if now - host.heartbeat_t[n] > hb_timeout:
+                raise _Trip(f"node {n}: heartbeat lost (none for {now - host.heartbeat_t[n]:.3f} s)", n)
+            st = host.nmt_state[n]
+            if st is not None and st not in (p.NMT_STATE_OPERATIONAL, p.NMT_STATE_BOOTUP):
+                raise _Trip(f"node {n}: NMT state {p.NMT_STATE_NAMES.get(st, hex(st))}, not OPERATIONAL", n)
+        if stop_event is not None and stop_event.is_set():
+            raise _Trip("stopped on request")
+
+    def send_cycle(targets: list[int], controlword: int) -> None:
+        for cid, target in zip(rpdo_ids, targets):
+            host.send(cid, p.pack_rpdo1(controlword, target))
+        host.send(p.SYNC_COB_ID, b"")
+
+    def wait_feedback(j: int) -> None:
+        deadline = time.perf_counter() + feedback_timeout
+        while not all(host.tpdo1_seq[n] > j for n in nodes):
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                return
+            host.pump(remaining)
+
+    t0 = time.perf_counter() + 0.002  # first deadline
+    k = 0
+    settled = False
+    loop0 = time.perf_counter()
+    try:
+        while True:
+            in_plan = k < plan_cycles
+            if not in_plan and (settled or k >= plan_cycles + settle_cycles):
+                break
+            if fast:
+                # what came after the last answers (heartbeats, TPDO2); every cycle would cost an
+                # empty receive each, and EMCY precedes the TPDO1 it concerns anyway
+                if k % 16 == 0:
+                    while host.pump(0.0) is not None:
+                        pass
+            else:
+                deadline = t0 + k * period_s
+                host.drain(deadline)
+                late = time.perf_counter() - deadline
+                lateness.append(late)
+                if late > 0.5 * period_s:
+                    summary.deadline_misses += 1
+                if pending:
+                    settled = check_feedback(pending.popleft())
+                    history.pop(k - 256, None)
+            check_events()
+            if not in_plan and settled:
+                break
+            targets = plan_targets(k) if in_plan else final
+            send_cycle(targets, p.CW_ENABLE_OPERATION)
+            pending.append(k)
+            history[k] = targets
+            sent_at[k] = time.perf_counter()
+            sent_at.pop(k - 256, None)
+            last_targets = targets
+            summary.cycles = k + 1
+            k += 1
+            while fast and len(pending) >= window:
+                j = pending.popleft()
+                wait_feedback(j)
+                settled = check_feedback(j)
+                history.pop(j - 256, None)
+                check_events()
+        while pending:  # the answers still due
+            j = pending.popleft()
+            wait_feedback(j)
+            check_feedback(j)
+            check_events()
+        # Done: disable operation (SWITCHED ON) so the drives stop following.
+        send_cycle(final, p.CW_SWITCH_ON)
+        _collect(host, nodes, period_s)
+        summary.ok = True
+        summary.loop_s = time.perf_counter() - loop0
+    except _Trip as trip:
+        summary.loop_s = time.perf_counter() - loop0
+        summary.ok = False
+        summary.reason = trip.reason
+        summary.fault_node = trip.node
+        summary.fault_cycle = k
+        _quick_stop(host, nodes, rpdo_ids, last_targets or final, period_s, fast, quick_stop_cycles)
+    finally:
+        summary.max_following_error_increments = max_fe
+        summary.max_following_error_mm = [s.to_mm(e) for s, e in zip(scales, max_fe)]
+        summary.max_torque_Nm = max_torque
+        summary.final_target_mm = [s.to_mm(t) for s, t in zip(scales, last_targets or final)]
+        summary.final_position_mm = [s.to_mm(host.position[n]) for s, n in zip(scales, nodes)]
+        summary.final_statusword = [host.statusword[n] for n in nodes]
+        if lateness:
+            lat_ms = np.asarray(lateness) * 1e3
+            summary.jitter_p50_ms = float(np.percentile(lat_ms, 50))
+            summary.jitter_p99_ms = float(np.percentile(lat_ms, 99))
+            summary.jitter_max_ms = float(lat_ms.max())
+
+
+def _collect(host: _Host, nodes, period_s: float) -> None:
+    """Take the answers to the last SYNC (so the log holds them)."""
+    deadline = time.perf_counter() + max(0.05, 5 * period_s)
+    for n in nodes:
+        host.feedback[n].clear()
+    while time.perf_counter() < deadline and not all(host.feedback[n] for n in nodes):
+        host.pump(max(0.0, deadline - time.perf_counter()))
+
+
+def _quick_stop(host: _Host, nodes, rpdo_ids, targets, period_s: float, fast: bool, max_cycles: int) -> None:
+    """Quick stop on every axis (controlword 0x02 in RPDO1, acted on at SYNC) and keep SYNC going
+    until every drive that answers has left OPERATION ENABLED and QUICK STOP ACTIVE."""
+    t0 = time.perf_counter()
+    for k in range(max_cycles):
+        for n in nodes:
+            host.feedback[n].clear()
+        try:
+            for cid, target in zip(rpdo_ids, targets):
+                host.send(cid, p.pack_rpdo1(p.CW_QUICK_STOP, target))
+            host.send(p.SYNC_COB_ID, b"")
+        except can.CanError:
+            pass
+        if fast:
+            deadline = time.perf_counter() + 0.02
+            while time.perf_counter() < deadline and not all(host.feedback[n] for n in nodes):
+                host.pump(max(0.0, deadline - time.perf_counter()))
+        else:
+            host.drain(t0 + (k + 1) * period_s)
+        states = [p.state_of(host.feedback[n][-1][1]) for n in nodes if host.feedback[n]]
+        if k >= 1 and all(s not in ("OPERATION ENABLED", "QUICK STOP ACTIVE") for s in states):
+            break

@@ -1,0 +1,373 @@
+"""The simulated CiA 402 drive, driven by independent clients: canopen's SDO client, NMT master and
+BaseNode402, and raw python-can frames. All on python-can's in-process ``virtual`` interface."""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+import uuid
+
+import can
+import canopen
+import numpy as np
+import pytest
+from canopen.profiles.p402 import BaseNode402
+from canopen.sdo.exceptions import SdoAbortedError
+from scipy.integrate import solve_ivp
+
+from pcbgantry.can import protocol as p
+from pcbgantry.can.drive import AxisParams, DriveSimulator, ServoAxis, StepperAxis, run_drive_sim
+from pcbgantry.machine import default_machine
+
+
+def until(cond, timeout=5.0, step=0.005):
+    """Poll ``cond`` until true (a generous timeout: this waits for threads, it does not time them)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = cond()
+        if v:
+            return v
+        time.sleep(step)
+    return cond()
+
+
+@pytest.fixture
+def rig():
+    """One simulated drive (node 1, servo X axis) on a fresh virtual channel, a canopen network
+    and a raw bus on the same channel."""
+    ch = f"drive-{uuid.uuid4().hex}"
+    sim_bus = can.Bus(interface="virtual", channel=ch)
+    sim = DriveSimulator(sim_bus, (1,), default_machine(), "servo").start()
+    net = canopen.Network()
+    net.connect(interface="virtual", channel=ch)
+    raw = can.Bus(interface="virtual", channel=ch)
+    yield sim, net, raw
+    net.disconnect()
+    raw.shutdown()
+    assert sim.stop(), "drive thread did not end"
+    sim_bus.shutdown()
+    assert sim.errors == 0
+
+
+def remote(net, node_id=1, cls=canopen.RemoteNode):
+    node = cls(node_id, str(p.eds_path()))
+    net.add_node(node)
+    return node
+
+
+def recv_id(bus, can_id, timeout=2.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = bus.recv(0.05)
+        if m is not None and m.arbitration_id == can_id:
+            return m
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# SDO server
+
+
+def test_sdo_expedited_segmented_and_aborts(rig):
+    sim, net, _ = rig
+    node = remote(net)
+    assert node.sdo[0x1000].raw == 0x00020192  # CiA 402 device
+    assert node.sdo[0x1008].raw == "pcbgantry simulated CiA 402 drive"  # > 4 bytes: segmented upload
+    assert node.sdo[0x6502].raw & 0x80  # CSP advertised
+    assert node.sdo[0x1018][4].raw == 1  # serial = node id
+    with pytest.raises(SdoAbortedError) as e:
+        node.sdo.upload(0x2000, 0)
+    assert e.value.code == 0x06020000  # object does not exist
+    with pytest.raises(SdoAbortedError) as e:
+        node.sdo.upload(0x1018, 9)
+    assert e.value.code == 0x06090011  # sub-index does not exist
+    with pytest.raises(SdoAbortedError) as e:
+        node.sdo.download(0x6041, 0, b"\x00\x00")
+    assert e.value.code == 0x06010002  # read-only
+    with pytest.raises(SdoAbortedError) as e:
+        node.sdo.download(0x6040, 0, b"\x06\x00\x00\x00")
+    assert e.value.code == 0x06070012  # too long for a u16
+    with pytest.raises(SdoAbortedError) as e:
+        node.sdo.download(0x6060, 0, b"\x01")  # profile position: not offered
+    assert e.value.code == 0x06090030
+    node.sdo.download(0x6065, 0, struct.pack("<I", 1234), force_segment=True)  # segmented download
+    assert node.sdo[0x6065].raw == 1234
+    node.sdo[0x1017].raw = 50
+    assert node.sdo[0x1017].raw == 50
+
+
+def test_pdo_mapping_set_by_sdo(rig):
+    sim, net, raw = rig
+    node = remote(net)
+    node.nmt.state = "PRE-OPERATIONAL"
+    node.tpdo.read()
+    assert [v.index for v in node.tpdo[1].map] == [0x6041, 0x6064]
+    # CiA 301 rules: no mapping change while the PDO is valid, only mappable objects
+    with pytest.raises(SdoAbortedError) as e:
+        node.sdo[0x1A00][1].raw = 0x60F40020
+    assert e.value.code == 0x08000022
+    node.sdo[0x1800][1].raw = 0x80000181
+    node.sdo[0x1A00][0].raw = 0
+    node.sdo[0x1A00][1].raw = 0x10000020  # device type: not mappable
+    with pytest.raises(SdoAbortedError) as e:
+        node.sdo[0x1A00][0].raw = 1
+    assert e.value.code == 0x06040041
+    # remap TPDO1 with canopen's own PDO map: statusword + following error actual
+    tp = node.tpdo[1]
+    tp.clear()
+    tp.add_variable(0x6041)
+    tp.add_variable(0x60F4)
+    tp.cob_id = 0x181
+    tp.trans_type = 1
+    tp.enabled = True
+    tp.save()
+    node.tpdo.read()
+    assert [v.index for v in node.tpdo[1].map] == [0x6041, 0x60F4]
+    node.nmt.state = "OPERATIONAL"
+    time.sleep(0.05)
+    while raw.recv(0) is not None:
+        pass
+    raw.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
+    m = recv_id(raw, 0x181)
+    assert m is not None and len(m.data) == 6
+    sw, fe = struct.unpack("<Hi", m.data)
+    assert p.state_of(sw) == "SWITCH ON DISABLED" and fe == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# NMT, boot-up, heartbeat
+
+
+def test_nmt_bootup_heartbeat(rig):
+    sim, net, raw = rig
+    node = remote(net)
+    node.sdo[0x1017].raw = 20
+    m = recv_id(raw, 0x701)
+    assert m is not None and m.data[0] == 0x7F  # heartbeat: pre-operational
+    node.nmt.state = "OPERATIONAL"
+    assert until(lambda: (m := recv_id(raw, 0x701, 0.5)) is not None and m.data[0] == 0x05)
+    node.nmt.state = "STOPPED"
+    assert until(lambda: (m := recv_id(raw, 0x701, 0.5)) is not None and m.data[0] == 0x04)
+    # stopped: no SDO answer
+    raw.send(can.Message(arbitration_id=0x601, data=bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]), is_extended_id=False))
+    assert recv_id(raw, 0x581, 0.2) is None
+    node.nmt.state = "RESET"
+    assert until(lambda: (m := recv_id(raw, 0x701, 0.5)) is not None and m.data[0] == 0x00)  # boot-up
+    assert node.sdo[0x1017].raw == 100  # reset node restores the EDS default
+    assert sim.drives[1].nmt_state == p.NMT_STATE_PRE_OPERATIONAL
+
+
+# ---------------------------------------------------------------------------------------------
+# The independent client: canopen's BaseNode402 takes the drive through CSP
+
+
+def test_base_node402_state_machine_csp_and_fault_reset(rig):
+    sim, net, raw = rig
+    drive = sim.drives[1]
+    node = remote(net, cls=BaseNode402)
+    # generous timeouts: the machine is shared; these wait for threads, they do not time them
+    node.TIMEOUT_SWITCH_STATE_SINGLE = node.TIMEOUT_SWITCH_STATE_FINAL = 3.0
+    node.TIMEOUT_SWITCH_OP_MODE = node.TIMEOUT_CHECK_TPDO = node.TIMEOUT_RESET_FAULT = 2.0
+    node.nmt.state = "PRE-OPERATIONAL"
+    node.setup_402_state_machine()
+    node.sdo[0x60C2][1].raw = 5  # 5 ms interpolation period, the SYNC period below
+    node.sdo[0x60C2][2].raw = -3
+    node.nmt.state = "OPERATIONAL"
+    net.sync.start(0.005)
+    node.rpdo[1].start(0.005)
+    try:
+        node.op_mode = "CYCLIC SYNCHRONOUS POSITION"
+        assert node.op_mode == "CYCLIC SYNCHRONOUS POSITION"
+        # a target before Operation enabled must not move the axis
+        node.rpdo[1]["Target position"].raw = 500
+        node.state = "SWITCHED ON"
+        assert node.state == "SWITCHED ON"
+        until(lambda: drive.sync_count > 10)
+        assert node.sdo[0x6064].raw == 0 and drive.position_m == 0.0
+        node.rpdo[1]["Target position"].raw = 0
+        node.state = "OPERATION ENABLED"
+        assert node.state == "OPERATION ENABLED"
+        assert node.statusword & p.SW_FOLLOWING_TARGET
+        for k in range(1, 101):  # 10 mm/s ramp to 400 increments (5 mm)
+            node.rpdo[1]["Target position"].raw = 4 * k
+            time.sleep(0.005)
+        until(lambda: abs(node.sdo[0x6064].raw - 400) <= 1)
+        print("DBG", node.sdo[0x6064].raw, node.sdo[0x607A].raw, node.sdo[0x6062].raw, drive.state, drive.sync_count, drive.period_s, drive.position_m)
+        assert abs(node.sdo[0x6064].raw - 400) <= 1
+        assert until(lambda: abs(node.tpdo[1]["Position actual value"].raw - 400) <= 1)
+        assert node.state == "OPERATION ENABLED"
+        # following error: a jammed axis and a small window -> FAULT and EMCY 0x8611
+        node.sdo[0x6065].raw = 20
+        drive.jammed = True
+        for k in range(101, 201):
+            node.rpdo[1]["Target position"].raw = 4 * k
+            time.sleep(0.005)
+            if node.emcy.active:
+                break
+        assert until(lambda: node.emcy.active)
+        assert node.emcy.active[0].code == 0x8611
+        assert until(lambda: node.state == "FAULT")
+        assert node.sdo[0x603F].raw == 0x8611
+        assert node.statusword & p.SW_FOLLOWING_ERROR
+        # reset: the target first goes to where the axis is, then fault reset and enable again
+        drive.jammed = False
+        node.rpdo[1]["Target position"].raw = node.sdo[0x6064].raw
+        node.reset_from_fault()
+        assert node.state == "OPERATION ENABLED"
+        assert until(lambda: not node.emcy.active)  # EMCY 0x0000: error reset
+        assert node.sdo[0x603F].raw == 0
+        node.state = "SWITCH ON DISABLED"
+        assert node.state == "SWITCH ON DISABLED"
+    finally:
+        node.rpdo[1].stop()
+        net.sync.stop()
+
+
+def test_quick_stop_then_switch_on_disabled(rig):
+    sim, net, raw = rig
+    node = remote(net)
+    node.sdo[0x6060].raw = 8
+    node.nmt.state = "OPERATIONAL"
+    for cw in (0x06, 0x07, 0x0F):
+        node.sdo[0x6040].raw = cw
+    assert p.state_of(node.sdo[0x6041].raw) == "OPERATION ENABLED"
+    node.sdo[0x6040].raw = 0x02
+    assert p.state_of(node.sdo[0x6041].raw) == "QUICK STOP ACTIVE"
+    raw.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))  # one SYNC: at rest -> option 2
+    assert until(lambda: p.state_of(node.sdo[0x6041].raw) == "SWITCH ON DISABLED")
+
+
+# ---------------------------------------------------------------------------------------------
+# Robustness
+
+
+def test_malformed_frames_do_not_crash_the_drive(rig):
+    sim, net, raw = rig
+    node = remote(net)
+    node.nmt.state = "OPERATIONAL"
+    until(lambda: sim.drives[1].nmt_state == p.NMT_STATE_OPERATIONAL)
+    while raw.recv(0) is not None:
+        pass
+    bad = [
+        can.Message(arbitration_id=0x201, data=b"\x0f\x00\x01", is_extended_id=False),  # short RPDO
+        can.Message(arbitration_id=0x201, data=bytes(8), is_extended_id=False),  # long RPDO
+        can.Message(arbitration_id=0x601, data=b"\x40\x00", is_extended_id=False),  # 2-byte SDO
+        can.Message(arbitration_id=0x601, data=b"\x40\x00\x10\x00\x00", is_extended_id=False),  # 5-byte SDO
+        can.Message(arbitration_id=0x601, data=bytes([0xE0, 0, 0x10, 0, 0, 0, 0, 0]), is_extended_id=False),
+        can.Message(arbitration_id=0x601, data=bytes([0xC0, 0, 0x10, 0, 0, 0, 0, 0]), is_extended_id=False),
+        can.Message(arbitration_id=0x601, data=bytes([0x60, 0, 0, 0, 0, 0, 0, 0]), is_extended_id=False),
+        can.Message(arbitration_id=0x080, data=bytes(8), is_extended_id=False),  # SYNC with 8 bytes
+        can.Message(arbitration_id=0x000, data=b"\x01", is_extended_id=False),  # NMT, 1 byte
+        can.Message(arbitration_id=0x000, data=b"\x55\x01", is_extended_id=False),  # NMT, unknown command
+        can.Message(arbitration_id=0x601, is_remote_frame=True, dlc=8, is_extended_id=False),
+        can.Message(arbitration_id=0x601, data=bytes(8), is_extended_id=True),
+        can.Message(is_error_frame=True),
+        can.Message(arbitration_id=0x605, data=bytes([0x40, 0, 0x10, 0, 0, 0, 0, 0]), is_extended_id=False),
+    ]
+    for m in bad:
+        raw.send(m)
+    got = []
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        m = raw.recv(0.05)
+        if m is not None:
+            got.append(m)
+    emcy = [struct.unpack_from("<H", m.data)[0] for m in got if m.arbitration_id == 0x81]
+    assert emcy[:2] == [p.EMCY_PDO_LENGTH, p.EMCY_PDO_LENGTH_EXCEEDED]
+    aborts = [struct.unpack_from("<I", m.data, 4)[0] for m in got if m.arbitration_id == 0x581 and m.data[0] == 0x80]
+    # 5-byte SDO, block upload/download request and a segment with no transfer: command unknown
+    assert aborts == [p.SDO_ABORT_COMMAND] * 4
+    assert not [m for m in got if m.arbitration_id == 0x585]  # node 5 is not us
+    assert sim.drives[1].malformed >= 5
+    # and the drive still works
+    assert node.sdo[0x1000].raw == 0x00020192
+    assert sim._thread.is_alive()
+
+
+def test_ignores_other_nodes():
+    ch = f"drive-{uuid.uuid4().hex}"
+    sim_bus, raw = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    sim = DriveSimulator(sim_bus, (2,), default_machine(), "servo").start()
+    try:
+        d = sim.drives[2]
+        until(lambda: d.nmt_state == p.NMT_STATE_PRE_OPERATIONAL)
+        raw.send(can.Message(arbitration_id=0x000, data=b"\x01\x03", is_extended_id=False))  # start node 3
+        raw.send(can.Message(arbitration_id=0x603, data=bytes([0x2B, 0x40, 0x60, 0, 0x06, 0, 0, 0]), is_extended_id=False))
+        raw.send(can.Message(arbitration_id=0x000, data=b"\x01\x00", is_extended_id=False))  # start all
+        assert until(lambda: d.nmt_state == p.NMT_STATE_OPERATIONAL)
+        assert d.state == "SWITCH ON DISABLED" and d.values[(0x6040, 0)] == 0
+    finally:
+        assert sim.stop()
+        sim_bus.shutdown()
+        raw.shutdown()
+
+
+def test_run_drive_sim_returns_on_stop_event():
+    ch = f"drive-{uuid.uuid4().hex}"
+    bus = can.Bus(interface="virtual", channel=ch)
+    stop = threading.Event()
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("sim", run_drive_sim(bus, (1, 2, 3), default_machine(), "auto", stop)))
+    th.start()
+    time.sleep(0.05)
+    stop.set()
+    th.join(5)
+    bus.shutdown()
+    assert not th.is_alive()
+    assert sorted(out["sim"].drives) == [1, 2, 3]
+
+
+# ---------------------------------------------------------------------------------------------
+# Axis models against independent references
+
+
+def test_servo_axis_is_the_exact_solution_of_its_closed_loop():
+    m = default_machine()
+    prm = AxisParams.from_machine(m, 2)  # Z: rotor inertia dominates, gravity load
+    ax = ServoAxis(prm)
+    dt, n = 0.002, 60
+    targets = [min(1.0, k / 30) * 2e-3 for k in range(1, n + 1)]  # ramp to 2 mm, then hold
+    got = [ax.step(r, dt)[0] for r in targets]
+    # the same closed loop integrated by scipy, step by step, from the same reference ramps
+    mm, c, g = prm.mass_kg, prm.viscous_Ns_m, prm.load_N
+
+    def f(t, s, r0, w):
+        x, v, z = s
+        r = r0 + w * t
+        force = ax.kp * (r - x) + ax.ki * z + ax.kd * (w - v) + c * w + g
+        return [v, (force - c * v - g) / mm, r - x]
+
+    s, r0, ref = [0.0, 0.0, 0.0], 0.0, []
+    for r in targets:
+        w = (r - r0) / dt
+        sol = solve_ivp(f, (0, dt), s, args=(r0, w), rtol=1e-11, atol=1e-14, method="DOP853")
+        s, r0 = list(sol.y[:, -1]), r
+        ref.append(s[0])
+    assert np.max(np.abs(np.array(got) - ref)) < 1e-9
+    # and it settles onto the target within an increment (Z: 400 per mm)
+    for _ in range(200):
+        x, v, tq = ax.step(2e-3, dt)
+    assert abs(x - 2e-3) * 1000 * 400 < 0.5
+    assert tq == pytest.approx(g * prm.radius_m, rel=1e-6)  # holds the head against gravity
+
+
+def test_stepper_follows_within_pull_out_and_loses_steps_beyond():
+    m = default_machine()
+    prm = AxisParams.from_machine(m, 0)
+    st = StepperAxis(prm)
+    # pull-out envelope by hand at standstill: I = min(rated, V / R) -> K I
+    assert st.pull_out_torque_Nm(0.0) == pytest.approx(0.295 * 2.0)
+    assert st.pull_out_torque_Nm(200.0) < st.pull_out_torque_Nm(20.0)
+    dt = 0.002
+    # a gentle move (1 m/s^2): exact following
+    x = 0.0
+    for k in range(1, 101):
+        tgt = 0.5 * 1.0 * (k * dt) ** 2
+        x, v, tq = st.step(tgt, dt)
+    assert x == tgt and st.lost_m == 0.0
+    # a brutal one (2 m in one step from 0.2 m/s): stalls, the reported position lags
+    st.reset(0.0)
+    for k in range(1, 5):
+        x, v, tq = st.step(k * 0.05, dt)
+    assert st.stalled and x < 0.2

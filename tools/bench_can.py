@@ -1,0 +1,124 @@
+#!/usr/bin/env python3
+"""Benchmark the CAN path: three axes at 500 Hz on python-can's ``virtual`` bus, drives on a thread.
+
+Real time for --seconds (default 60): deadline misses, jitter p50/p99/max (target: p99 below 1 ms),
+CPU share of the process, frames per second. Then the same plan in fast (lockstep) mode: speed
+against real time (target: at least 10x) for each --window (cycles in flight, 1 = strict lockstep).
+
+    python tools/bench_can.py --seconds 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+import time
+import uuid
+
+import can
+import numpy as np
+
+from pcbgantry.can.drive import DriveSimulator
+from pcbgantry.can.stream import TrajectorySource, stream
+from pcbgantry.machine import default_machine
+
+
+def plan(seconds: float) -> TrajectorySource:
+    """Smooth back-and-forth on all three axes (X 40 mm at 1 Hz, Y 20 mm at 0.7 Hz, Z 1 mm)."""
+    t = np.arange(0.0, seconds + 1e-9, 0.001)
+    xyz = np.c_[20 * (1 - np.cos(2 * np.pi * t)), 10 * (1 - np.cos(2 * np.pi * 0.7 * t)),
+                0.5 * (1 - np.cos(2 * np.pi * 0.25 * t))]
+    return TrajectorySource.from_arrays(t, xyz)
+
+
+def cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def run(seconds: float, fast: bool, period_s: float, window: int, motor: str, log: str | None,
+        strict: bool, cosim: bool = False) -> dict:
+    machine = default_machine()
+    ch = f"bench-{uuid.uuid4().hex}"
+    sim_bus = can.Bus(interface="virtual", channel=ch)
+    host_bus = can.Bus(interface="virtual", channel=ch)
+    sim = DriveSimulator(sim_bus, (1, 2, 3), machine, motor)
+    if not cosim:
+        sim.start()
+    try:
+        c0, w0 = cpu_s(), time.perf_counter()
+        # A benchmark measures timing, so by default the watchdogs get slack: on a loaded machine a
+        # thread can stall for 100s of ms, which the default watchdogs rightly call a dead drive.
+        slack = {} if strict else {"heartbeat_timeout_s": 10.0, "feedback_timeout_s": 2.0,
+                                   "missing_feedback_cycles": None if fast else 5000}
+        s = stream(host_bus, plan(seconds), machine, period_s, log, fast=fast, fast_window=window,
+                   on_cycle=sim.service if cosim else None, **slack)
+        cpu, wall = cpu_s() - c0, time.perf_counter() - w0
+    finally:
+        sim.stop()
+        sim_bus.shutdown()
+        host_bus.shutdown()
+    frames = s.frames_sent + s.frames_received
+    return {
+        "mode": ("fast, co-simulated" if cosim else "fast") if fast else "real time",
+        "window": window if fast and not cosim else None, "ok": s.ok,
+        "reason": s.reason, "cycles": s.cycles, "plan_s": s.plan_s, "wall_s": wall,
+        "loop_s": s.loop_s, "speed_vs_real_time": s.speed_vs_real_time,
+        "deadline_misses": s.deadline_misses, "jitter_p50_ms": s.jitter_p50_ms,
+        "jitter_p99_ms": s.jitter_p99_ms, "jitter_max_ms": s.jitter_max_ms,
+        "cpu_share_of_one_core": cpu / wall, "cpu_s": cpu,
+        # plan seconds per CPU second: what the speed would be with a whole core to ourselves
+        "cpu_bound_speed": s.cycles * period_s / cpu if cpu else None, "frames": frames, "frames_per_s": frames / wall,
+        "loop_frames_per_s": frames / s.loop_s if s.loop_s else None,
+        "max_following_error_mm": s.max_following_error_mm, "bus_load": [s.bus_load_min, s.bus_load_max],
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=60.0, help="real-time plan length (default 60 s)")
+    ap.add_argument("--fast-seconds", type=float, default=None, help="fast-mode plan length (default: --seconds)")
+    ap.add_argument("--period", type=float, default=0.002, help="cycle period in s (default 0.002 = 500 Hz)")
+    ap.add_argument("--window", type=int, action="append", help="fast-mode cycles in flight (repeatable; default 1 and 4)")
+    ap.add_argument("--motor", default="servo", help="axis model of the simulated drives (servo, stepper, auto)")
+    ap.add_argument("--log", default=None, help="also log every frame of the real-time run to this file")
+    ap.add_argument("--skip-real-time", action="store_true")
+    ap.add_argument("--strict", action="store_true", help="keep the streamer's default watchdogs")
+    ap.add_argument("--no-cosim", action="store_true", help="skip the co-simulated fast run (drives without a thread)")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    a = ap.parse_args(argv)
+    results = []
+    print(f"pcbgantry CAN bench: 3 axes, {1 / a.period:g} Hz, virtual bus, {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
+    if not a.skip_real_time:
+        results.append(run(a.seconds, False, a.period, 1, a.motor, a.log, a.strict))
+    for w in a.window or [1, 4]:
+        results.append(run(a.fast_seconds or a.seconds, True, a.period, w, a.motor, None, a.strict))
+    if not a.no_cosim:
+        results.append(run(a.fast_seconds or a.seconds, True, a.period, 1, a.motor, None, a.strict, cosim=True))
+    if a.json:
+        print(json.dumps(results, indent=2))
+        return 0 if all(r["ok"] for r in results) else 1
+    print(f"load average after: {os.getloadavg()[0]:.2f}", file=sys.stderr)
+    for r in results:
+        head = r["mode"] + (f" (window {r['window']})" if r["window"] else "")
+        print(f"{head}: {'ok' if r['ok'] else 'STOPPED: ' + str(r['reason'])}")
+        print(f"  cycles {r['cycles']} over a {r['plan_s']:g} s plan: cycle loop {r['loop_s']:.2f} s, "
+              f"{r['wall_s']:.2f} s with setup ({r['speed_vs_real_time']:.2f}x real time)")
+        if r["mode"] == "real time":
+            print(f"  deadline misses {r['deadline_misses']}, jitter p50 {r['jitter_p50_ms']:.3f} ms, "
+                  f"p99 {r['jitter_p99_ms']:.3f} ms, max {r['jitter_max_ms']:.3f} ms (target p99 < 1 ms)")
+        else:
+            print(f"  speed {r['speed_vs_real_time']:.1f}x real time (target >= 10x); CPU-bound "
+                  f"{r['cpu_bound_speed']:.1f}x (plan time per CPU second)")
+        print(f"  CPU {100 * r['cpu_share_of_one_core']:.0f}% of one core, {r['frames_per_s']:.0f} frames/s, "
+              f"bus load {100 * r['bus_load'][0]:.0f}-{100 * r['bus_load'][1]:.0f}%, max following error "
+              + ", ".join(f"{e:.4f}" for e in r["max_following_error_mm"]) + " mm")
+    return 0 if all(r["ok"] for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
