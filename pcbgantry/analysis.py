@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
-from .job import PLAN_FORMAT, Job, PlanOptions, summary as plan_summary
+from .job import MOVES_COLUMNS, PLAN_FORMAT, Job, PlanOptions, summary as plan_summary
 from .machine import Machine
 from .movetable import KIND_CODES, KIND_NAMES, Moves
 from .progress import Progress, null_progress
@@ -83,8 +83,7 @@ def read_moves_csv(path: str) -> Moves:
         with open(path, newline="") as fh:
             rd = csv.reader(fh)
             header = next(rd, None)
-            want = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
-            if header != want:
+            if header != MOVES_COLUMNS:
                 raise InputError(f"not a pcbgantry moves.csv (header {header})", path, 1)
             for lineno, row in enumerate(rd, start=2):
                 try:
@@ -242,19 +241,16 @@ def report_summary(a: Analysis) -> dict:
 def report_files(a: Analysis, fmt: str = "csv") -> list[tuple[str, object]]:
     """Every file of the report's OUTDIR: report.html, dynamics.csv (or .npz), summary.json and
     the plan's own moves.csv and plan.csv."""
-    from .job import moves_csv
-    from .outputs import csv_text, json_text
+    from .job import moves_csv, plan_csv
+    from .outputs import json_text
     from .report.page import render_html
 
     if fmt not in ("csv", "npz"):
         raise InputError(f"unknown dynamics format '{fmt}' (csv or npz)")
     s = report_summary(a)
-    table = a.job.plan.table()
-    names = list(table.keys())
-    fmts = ["%d" if k == "index" else None if k == "kind" else "%.9g" for k in names]
     return [
         ("moves.csv", moves_csv(a.job.moves)),
-        ("plan.csv", csv_text(names, [table[k] for k in names], fmts)),
+        ("plan.csv", plan_csv(a.job.plan)),
         (f"dynamics.{fmt}", lambda path: write_dynamics(a, str(path), fmt)),
         ("report.html", render_html(a, s)),
         ("summary.json", json_text(s)),

@@ -46,6 +46,32 @@ def _non_negative(text: str) -> float:
     return v
 
 
+def _nodes(text: str) -> tuple[int, ...]:
+    try:
+        nodes = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a list of node ids like 1,2,3") from None
+    if not nodes or any(not 1 <= n <= 127 for n in nodes) or len(set(nodes)) != len(nodes):
+        raise argparse.ArgumentTypeError(f"'{text}': node ids are distinct numbers 1..127")
+    return nodes
+
+
+def _period(text: str) -> float:
+    t = text.strip().lower()
+    scale = 1.0
+    for suffix, f in (("us", 1e-6), ("ms", 1e-3), ("s", 1.0)):
+        if t.endswith(suffix):
+            t, scale = t[: -len(suffix)], f
+            break
+    try:
+        v = float(t) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a period like 2ms") from None
+    if not 50e-6 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text}: the period must be between 50us and 1s")
+    return v
+
+
 def _add_reader_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", choices=["gerber", "excellon", "gcode"],
                    help="treat every file as this kind instead of detecting it from its content")
@@ -183,6 +209,71 @@ def build_parser() -> argparse.ArgumentParser:
                    help="usable fraction of the motor's available torque (default 0.6)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
+    # --- CAN -------------------------------------------------------------------------------
+    def add_bus(p):
+        g = p.add_argument_group("CAN bus (python-can)")
+        g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual, pcan "
+                                           "(default: python-can's config file or CAN_INTERFACE)")
+        g.add_argument("--channel", help="channel, e.g. vcan0, can0 (default: config or CAN_CHANNEL)")
+        g.add_argument("--bitrate", type=int, default=1_000_000, help="bit rate for the bus-load check (default 1000000)")
+        g.add_argument("--nodes", type=_nodes, default=(1, 2, 3), metavar="1,2,3",
+                       help="CANopen node ids of the X, Y, Z drives (default 1,2,3)")
+
+    p = sub.add_parser("drive-sim", help="simulated CiA 402 drives on a CAN bus",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description=textwrap.dedent("""\
+                           Run one simulated CiA 402 drive per node: NMT, boot-up and heartbeat,
+                           an SDO server over the drive's object dictionary (pcbgantry_drive.eds),
+                           PDO mapping by SDO, the state machine, cyclic synchronous position on
+                           SYNC, the axis dynamics (servo position loop, or an open-loop stepper
+                           that loses steps past its pull-out torque), following-error fault and
+                           EMCY. The drives power up at the machine's home. Ctrl-C stops them.
+
+                           On Linux: sudo modprobe vcan; sudo ip link add dev vcan0 type vcan;
+                           sudo ip link set up vcan0; then in two terminals:
+                             pcbgantry drive-sim --interface socketcan --channel vcan0
+                             pcbgantry stream samples/blinky --interface socketcan --channel vcan0"""))
+    add_bus(p)
+    _add_machine_option(p)
+    p.add_argument("--motor", choices=["auto", "servo", "stepper", "dynamics"], default="auto",
+                   help="axis model: the machine file's motor kinds (auto), or one for all axes; "
+                        "dynamics = the bond-graph model of the motor kind")
+
+    p = sub.add_parser("stream", help="stream a plan to CiA 402 drives over CAN",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description=textwrap.dedent("""\
+                           Stream a plan (a directory `pcbgantry plan` wrote, or board files, planned
+                           first) to one CiA 402 drive per axis: NMT and SDO set-up (PDO maps,
+                           0x60C2, 0x1006, mode 8), the state machine to Operation enabled, then
+                           every cycle one RPDO per axis and a SYNC, with the feedback checked.
+                           A fault, EMCY, lost heartbeat, missing feedback or a following error
+                           quick-stops every axis and exits 1 with the reason."""))
+    p.add_argument("files", nargs="+", metavar="PLANDIR|FILE", help="a plan directory, or board files / G-code")
+    add_bus(p)
+    _add_machine_option(p)
+    _add_reader_options(p)
+    _add_plan_options(p)
+    g = p.add_argument_group("stream")
+    g.add_argument("--period", type=_period, default=0.002, metavar="2ms",
+                   help="cycle period (SYNC), e.g. 2ms, 1ms, 500us (default 2ms)")
+    g.add_argument("--log", metavar="run.log", help="log every frame: .log (candump -L), .asc or .blf")
+    g.add_argument("--fast", action="store_true", help="lockstep without sleeping (for simulated drives)")
+    g.add_argument("--following-error", type=_positive, default=1.0, metavar="MM",
+                   help="drives' following-error window 0x6065 (default 1 mm); the host trips at twice it")
+    g.add_argument("--json", metavar="FILE", help="also write the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+    p = sub.add_parser("can", help="CAN helpers", description="CAN helpers.")
+    csub = p.add_subparsers(dest="can_command", metavar="ACTION")
+    c = csub.add_parser("dbc", help="a DBC of our frames, for cantools",
+                        description="Write a DBC generated from the drive's EDS: RPDO1 (controlword, "
+                                    "target position), TPDO1 (statusword, position actual), TPDO2, SYNC, "
+                                    "heartbeat and EMCY per node, so `cantools decode` reads our logs.")
+    c.add_argument("-o", "--output", metavar="FILE", help="write here (default stdout)")
+    c.add_argument("--nodes", type=_nodes, default=(1, 2, 3), metavar="1,2,3")
+    _add_machine_option(c)
+    c.add_argument("--mm", action="store_true", help="positions scaled to mm with the machine's increments")
+
     p = sub.add_parser("equations", help="print the equations of motion the bond graph derives",
                        description="Build the gantry's bond graph (the paper's mechanical model, or with "
                                    "--motors the motors, windings and transmissions too), assign causality "
@@ -319,6 +410,107 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _open_bus(args):
+    from .can.stream import open_bus
+
+    try:
+        return open_bus(args.interface, args.channel)
+    except Exception as e:  # python-can raises many kinds (CanError, OSError, ValueError)
+        raise InputError(f"cannot open CAN bus interface={args.interface} channel={args.channel}: {e}") from None
+
+
+def _stop_on_signals():
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def cmd_drive_sim(args) -> int:
+    from . import machine as machine_mod
+    from .can.drive import run_drive_sim
+    from .can.session import home_positions_mm
+
+    m = machine_mod.load(args.machine)
+    bus = _open_bus(args)
+    stop = _stop_on_signals()
+    home = home_positions_mm(m)
+    print(f"drives {','.join(map(str, args.nodes))} ({args.motor}) on {args.interface or 'default'}:"
+          f"{args.channel or 'default'}, at home {home} mm; Ctrl-C stops", file=sys.stderr, flush=True)
+    try:
+        run_drive_sim(bus, args.nodes, m, args.motor, stop, initial_mm=home[: len(args.nodes)])
+    finally:
+        bus.shutdown()
+    print("drives stopped", file=sys.stderr)
+    return 0
+
+
+def cmd_stream(args) -> int:
+    from . import machine as machine_mod
+    from .analysis import is_plan_dir, load_plan_dir
+    from .can.session import source_for_job
+    from .can.stream import StreamError, stream
+    from .job import PlanOptions, run_plan
+    from .outputs import write_text_atomic
+
+    m = machine_mod.load(args.machine)
+    if len(args.files) == 1 and is_plan_dir(args.files[0]):
+        job = load_plan_dir(args.files[0], m)
+    else:
+        opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
+                           profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
+                           junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors)
+        job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
+                       progress=_progress(args))
+    source = source_for_job(job, args.period)
+    bus = _open_bus(args)
+    stop = _stop_on_signals()
+    print(f"streaming {source.duration_s:.3f} s of motion at {args.period * 1e3:g} ms "
+          f"({'fast' if args.fast else 'real time'}) to nodes {','.join(map(str, args.nodes))}",
+          file=sys.stderr, flush=True)
+    try:
+        summary = stream(bus, source, m, period_s=args.period, log_path=args.log, fast=args.fast,
+                         nodes=args.nodes, following_error_mm=args.following_error, bitrate=args.bitrate,
+                         stop_event=stop, channel_name=args.channel)
+    except StreamError as e:
+        print(f"{PROG}: stream refused: {e}", file=sys.stderr)
+        return 1
+    finally:
+        bus.shutdown()
+    if args.json:
+        write_text_atomic(args.json, summary.to_json() + "\n")
+    s = summary
+    print(f"cycles {s.cycles}/{s.planned_cycles}, deadline misses {s.deadline_misses}, jitter p50/p99/max "
+          f"{s.jitter_p50_ms or 0:.3f}/{s.jitter_p99_ms or 0:.3f}/{s.jitter_max_ms or 0:.3f} ms, "
+          f"bus load {100 * s.bus_load_min:.1f}-{100 * s.bus_load_max:.1f} percent")
+    for k, n in enumerate(s.nodes):
+        fe = s.max_following_error_mm[k] if k < len(s.max_following_error_mm) else float("nan")
+        fin = s.final_position_mm[k] if k < len(s.final_position_mm) else float("nan")
+        print(f"  node {n}: max following error {fe:.4f} mm, final position {fin:.4f} mm")
+    if not s.ok:
+        print(f"{PROG}: stream stopped: {s.reason}", file=sys.stderr)
+    return s.exit_code
+
+
+def cmd_can(args) -> int:
+    from . import machine as machine_mod
+    from .can.dbc import make_dbc
+    from .outputs import write_text_atomic
+
+    if args.can_command != "dbc":
+        raise InputError("can: choose an action (dbc)")
+    m = machine_mod.load(args.machine)
+    text = make_dbc(nodes=args.nodes, machine=m if args.mm else None)
+    if args.output:
+        write_text_atomic(args.output, text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 def cmd_equations(args) -> int:
     from . import machine as machine_mod
     from .dynamics import equations_text, validate_for_dynamics
@@ -329,7 +521,7 @@ def cmd_equations(args) -> int:
 
 
 COMMANDS = {"info": cmd_info, "plan": cmd_plan, "machine": cmd_machine, "equations": cmd_equations,
-            "report": cmd_report}
+            "report": cmd_report, "drive-sim": cmd_drive_sim, "stream": cmd_stream, "can": cmd_can}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,13 +16,14 @@ from . import __version__
 from .board.layer import Layer
 from .errors import InputError
 from .machine import Machine, to_json_dict
-from .moves import Placement, check_travel, compute_placement, gcode_to_moves, paths_to_moves
+from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
 from .movetable import KIND_NAMES, Moves
 from .progress import Progress, null_progress
 
 PLAN_FORMAT = "pcbgantry-plan/1"
 MODES = ("print", "isolate")
 ORDER_BUDGET_S = 0.3
+MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
 
@@ -174,7 +175,10 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
     for j, mv in zip(jobs, parts):
         j.first_move, j.n_moves = first, len(mv)
         first += len(mv)
-    moves = Moves.concat(parts)
+    joined = Moves.concat(parts)
+    moves = from_home(joined, machine)
+    for j in jobs:
+        j.first_move += len(moves) - len(joined)
     check_travel(moves, machine)
     main = jobs[0].placement if jobs else compute_placement(bounds, machine, options.origin, options.offset, False)
     return jobs, moves, main, warnings
@@ -229,17 +233,22 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
 
 def moves_csv(moves: Moves) -> str:
     """moves.csv: index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source."""
+    from .outputs import csv_text
+
     n = len(moves)
-    header = "index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source\n"
-    if n == 0:
-        return header
     names = np.array(KIND_NAMES)[moves.kind]
     src = np.array(moves.sources, dtype=object)[moves.source] if moves.sources else np.full(n, "", object)
-    src = [s if "," not in s and '"' not in s else '"' + s.replace('"', '""') + '"' for s in src]
-    nums = np.column_stack([moves.start, moves.end, moves.feed])
-    rows = [f"{i},{k},{a:.6f},{b:.6f},{c:.6f},{d:.6f},{e:.6f},{f:.6f},{g:.6g},{s}"
-            for i, k, (a, b, c, d, e, f, g), s in zip(range(n), names, nums.tolist(), src)]
-    return header + "\n".join(rows) + "\n"
+    cols = [np.arange(n), names, *moves.start.T, *moves.end.T, moves.feed, src]
+    return csv_text(MOVES_COLUMNS, cols, ["%d", None] + ["%.6f"] * 6 + ["%.6g", None])
+
+
+def plan_csv(plan) -> str:
+    """plan.csv: one row per timed move (index,kind,t_start_s,duration_s,length_mm,...)."""
+    from .outputs import csv_text
+
+    table = plan.table()
+    names = list(table)
+    return csv_text(names, [table[k] for k in names], ["%d" if k == "index" else None for k in names])
 
 
 def _lengths_by_kind(moves: Moves) -> dict:
@@ -323,10 +332,7 @@ def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, ob
 
     files: list[tuple[str, bytes | str]] = [("moves.csv", moves_csv(job.moves))]
     if job.plan is not None:
-        table = job.plan.table()
-        names = list(table.keys())
-        fmts = ["%d" if k == "index" else None if k == "kind" else "%.9g" for k in names]
-        files.append(("plan.csv", csv_text(names, [table[k] for k in names], fmts)))
+        files.append(("plan.csv", plan_csv(job.plan)))
     files.append(("preview.png", figure_png(preview_figure(job))))
     if job.plan is not None and len(job.moves):
         from .report.profile_plot import profile_figure

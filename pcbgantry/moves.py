@@ -73,6 +73,33 @@ def compute_placement(bounds: Sequence[float] | None, machine: Machine, origin: 
     return Placement((dx, dy), bool(mirror_x))
 
 
+def home_mm(machine: Machine) -> np.ndarray:
+    """Where every job starts and the simulated drives power up: the travel minimum in X and Y
+    at the safe height above the board."""
+    t = machine.tool
+    return np.array([machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0], t.surface_z_mm + t.pen_up_mm])
+
+
+def from_home(moves: Moves, machine: Machine) -> Moves:
+    """``moves`` preceded by the way there from home: up or down to the safe height first, then
+    across, then to the first point (a G-code program's first move may start anywhere)."""
+    if not len(moves):
+        return moves
+    home = home_mm(machine)
+    first = moves.start[0]
+    pts = np.array([home, [first[0], first[1], home[2]], first])
+    seg_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    keep = seg_len > 1e-9
+    if not keep.any():
+        return moves
+    kinds = np.array([TRAVEL, PLUNGE if first[2] < home[2] else RETRACT], np.int8)
+    t = machine.tool
+    pre = Moves(pts[:-1][keep], pts[1:][keep], kinds[keep],
+                np.array([t.travel_feed_mm_s, t.plunge_feed_mm_s])[keep], np.zeros(int(keep.sum()), np.int32),
+                np.full(int(keep.sum()), np.inf), np.zeros(int(keep.sum())), ["home"])
+    return Moves.concat([pre, moves])
+
+
 # ----------------------------------------------------------------------------------------------
 # Toolpaths to moves
 
@@ -107,12 +134,14 @@ def paths_to_moves(paths: Sequence, machine: Machine, placement: Placement,
     is_drill = np.fromiter((o == "drill" for o in ops), dtype=bool, count=len(paths))
     work_z = np.fromiter((_op_depth(machine, o) for o in ops), dtype=float, count=len(paths))
     work_kind = np.fromiter((_OP_KIND[o] for o in ops), dtype=np.int8, count=len(paths))
+    work_kind[work_kind == DRILL] = CUT  # routing along a slot
     pts = placement.apply(np.concatenate([np.asarray(p.coords, float).reshape(-1, 2) for p in paths]))
     first = np.concatenate([[0], np.cumsum(n_pts)[:-1]])
     last = first + n_pts - 1
 
-    # Rows per path: travel, plunge, (n - 1) work strokes, retract. A drill hit has no strokes.
-    n_work = np.where(is_drill, 0, n_pts - 1)
+    # Rows per path: travel, plunge, (n - 1) work strokes, retract. A drill hit has no strokes
+    # (its plunge is the drill stroke); a routed slot (a drill path of two points) is cut along.
+    n_work = n_pts - 1
     rows = 3 + n_work
     row0 = np.concatenate([[0], np.cumsum(rows)[:-1]])
     total = int(rows.sum())

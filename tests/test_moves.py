@@ -79,3 +79,56 @@ def test_travel_check_names_the_move_and_its_source():
 def test_travel_check_rejects_non_finite():
     with pytest.raises(InputError):
         check_travel(_moves([[1, 1, 10], [np.nan, 1, 10]]), default_machine())
+
+
+def _assert_connected(moves):
+    """Each move starts where the one before it ended: the table is one continuous path."""
+    assert np.allclose(moves.end[:-1], moves.start[1:], atol=1e-9, rtol=0)
+
+
+def test_toolpaths_become_one_continuous_path_with_slots_and_hits():
+    from pcbgantry.moves import paths_to_moves
+    from pcbgantry.toolpath import Path
+
+    m = default_machine()
+    paths = [Path(np.array([[10.0, 10.0]]), "drill", "hole"),
+             Path(np.array([[20.0, 10.0], [20.0, 14.0]]), "drill", "slot"),
+             Path(np.array([[30.0, 10.0], [35.0, 10.0], [35.0, 15.0]]), "print", "trace"),
+             Path(np.array([[40.0, 10.0], [45.0, 10.0], [45.0, 15.0], [40.0, 10.0]]), "isolate", "loop", closed=True)]
+    mv = paths_to_moves(paths, m, Placement())
+    _assert_connected(mv)
+    kinds = [KIND_CODES_INV[k] for k in mv.kind]
+    # hole: travel, drill, retract; slot: travel, drill (plunge), cut along, retract
+    assert kinds[:3] == ["travel", "drill", "retract"]
+    assert kinds[3:7] == ["travel", "drill", "cut", "retract"]
+    safe = m.tool.surface_z_mm + m.tool.pen_up_mm
+    assert mv.start[0, 2] == safe and mv.end[-1, 2] == safe
+    # the print strokes run at the pen-down height, the drill to the drill depth
+    pr = mv.kind == KIND_CODES["print"]
+    assert np.all(mv.start[pr, 2] == m.tool.surface_z_mm + m.tool.pen_down_mm)
+    dr = mv.kind == KIND_CODES["drill"]
+    assert np.all(mv.end[dr, 2] == pytest.approx(m.tool.surface_z_mm - m.tool.drill_depth_mm))
+
+
+KIND_CODES_INV = {v: k for k, v in KIND_CODES.items()}
+
+
+def test_gcode_moves_are_continuous_and_arcs_stay_on_their_circle(tmp_path):
+    from pcbgantry.board.gcode import parse_gcode
+    from pcbgantry.moves import from_home, gcode_to_moves
+
+    prog = parse_gcode("G21 G90\nG0 X10 Y10 Z1\nG1 Z-0.1 F60\nG2 X10 Y10 I5 J0 F300\n"
+                       "G3 X20 Y20 R10\nG0 Z2\n", "t.ngc")
+    m = default_machine()
+    mv = from_home(gcode_to_moves(prog, m, Placement((50.0, 50.0))), m)
+    _assert_connected(mv)
+    # the full circle about (15 + 50, 10 + 50), r = 5: every chord end on it, chords within tolerance
+    arc = np.isclose(mv.arc_radius, 5.0)
+    assert arc.sum() > 10
+    ends = mv.end[arc, :2] - [65.0, 60.0]
+    assert np.allclose(np.hypot(*ends.T), 5.0, atol=1e-9)
+    mid = (mv.start[arc, :2] + mv.end[arc, :2]) / 2 - [65.0, 60.0]
+    assert np.all(5.0 - np.hypot(*mid.T) <= 4 * m.planner.chord_tolerance_mm)
+    # n equal chords of a full circle add up to n 2 r sin(pi / n)
+    n = int(arc.sum())
+    assert mv.length[arc].sum() == pytest.approx(n * 2 * 5.0 * np.sin(np.pi / n), rel=1e-12)

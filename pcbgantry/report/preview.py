@@ -11,11 +11,35 @@ import numpy as np
 from ..movetable import CUT, DRILL, PRINT, TRAVEL
 
 
-def _polygons(geom):
-    import shapely
+SPEED_CLASSES = 12
 
-    parts = shapely.get_parts(geom)
-    return [p for p in parts if p.geom_type == "Polygon" and not p.is_empty]
+
+def _polyline(start, end):
+    """x and y of segments as one NaN-separated polyline (one matplotlib line for them all)."""
+    n = len(start)
+    xy = np.full((n, 3, 2), np.nan)
+    xy[:, 0] = start[:, :2]
+    xy[:, 1] = end[:, :2]
+    xy = xy.reshape(-1, 2)
+    return xy[:, 0], xy[:, 1]
+
+
+def _compound_path(geom):
+    """Every ring of ``geom`` in one matplotlib path (even-odd fill makes the holes), built from
+    shapely's coordinate arrays without a Python loop per ring."""
+    import shapely
+    from matplotlib.path import Path as MplPath
+
+    rings = shapely.get_rings(shapely.get_parts(geom))
+    if not len(rings):
+        return None
+    coords, ring_of = shapely.get_coordinates(rings, return_index=True)
+    codes = np.full(len(coords), MplPath.LINETO, dtype=MplPath.code_type)
+    first = np.r_[True, ring_of[1:] != ring_of[:-1]]
+    codes[first] = MplPath.MOVETO
+    last = np.r_[ring_of[1:] != ring_of[:-1], True]
+    codes[last] = MplPath.CLOSEPOLY
+    return MplPath(coords, codes)
 
 
 def preview_figure(job):
@@ -24,10 +48,7 @@ def preview_figure(job):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import shapely
-    from matplotlib.collections import LineCollection, PatchCollection
     from matplotlib.patches import PathPatch
-    from matplotlib.path import Path as MplPath
-
     from ..board.layer import Layer
 
     fig, ax = plt.subplots(figsize=(9, 7))
@@ -38,33 +59,36 @@ def preview_figure(job):
         if not isinstance(src, Layer) or src.kind != "gerber" or src.role == "outline" or src.dark.is_empty:
             continue
         placed = shapely.transform(src.dark, lj.placement.apply)
-        patches = []
-        for poly in _polygons(placed):
-            verts, codes = [], []
-            for ring in [poly.exterior, *poly.interiors]:
-                c = np.asarray(ring.coords)
-                verts.append(c)
-                codes.append([MplPath.MOVETO] + [MplPath.LINETO] * (len(c) - 2) + [MplPath.CLOSEPOLY])
-            patches.append(PathPatch(MplPath(np.concatenate(verts), np.concatenate(codes))))
-        if patches:
-            ax.add_collection(PatchCollection(patches, facecolor=colours.get(src.role, "#c9b37e"),
-                                              edgecolor="none", alpha=0.45, zorder=1))
+        path = _compound_path(placed)
+        if path is not None:
+            # add_artist, not add_patch: the limits come from the moves, and add_patch's limit
+            # update walks every vertex in Python.
+            ax.add_artist(PathPatch(path, facecolor=colours.get(src.role, "#c9b37e"), edgecolor="none",
+                                    alpha=0.45, zorder=1))
 
     mv = job.moves
     if len(mv):
-        seg = np.stack([mv.start[:, :2], mv.end[:, :2]], 1)
         travel = mv.kind == TRAVEL
-        ax.add_collection(LineCollection(seg[travel], colors="0.55", linewidths=0.5,
-                                         linestyles=(0, (3, 3)), zorder=2, label="travel"))
+        ax.plot(*_polyline(mv.start[travel], mv.end[travel]), color="0.55", lw=0.5, ls=(0, (3, 3)),
+                zorder=2, label="travel")
         work = (mv.kind == PRINT) | (mv.kind == CUT)
         plan = job.plan
-        if plan is not None and work.any() and hasattr(plan, "v_peak") and len(plan.v_peak) == len(mv):
+        if plan is not None and work.any() and len(plan.v_peak) == len(mv):
+            # Speed classes, each one line: a LineCollection builds a Path per segment (seconds
+            # on 1e5 moves); this stays well under one.
             speed = np.asarray(plan.v_peak)[work]
-            lc = LineCollection(seg[work], array=speed, cmap="viridis", linewidths=0.9, zorder=3)
-            ax.add_collection(lc)
-            fig.colorbar(lc, ax=ax, label="planned peak speed (mm/s)", shrink=0.8)
+            top = max(float(speed.max()), 1e-9)
+            cmap = plt.get_cmap("viridis")
+            edges = np.linspace(0, top, SPEED_CLASSES + 1)
+            cls = np.clip(np.searchsorted(edges, speed, side="right") - 1, 0, SPEED_CLASSES - 1)
+            s0, e0 = mv.start[work], mv.end[work]
+            for c in np.unique(cls):
+                sel = cls == c
+                ax.plot(*_polyline(s0[sel], e0[sel]), color=cmap((c + 0.5) / SPEED_CLASSES), lw=0.9, zorder=3)
+            sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, top))
+            fig.colorbar(sm, ax=ax, label="planned peak speed (mm/s)", shrink=0.8)
         else:
-            ax.add_collection(LineCollection(seg[work], colors="#7a1f1f", linewidths=0.9, zorder=3, label="work"))
+            ax.plot(*_polyline(mv.start[work], mv.end[work]), color="#7a1f1f", lw=0.9, zorder=3, label="work")
         drill = mv.kind == DRILL
         if drill.any():
             ax.plot(mv.start[drill, 0], mv.start[drill, 1], "o", ms=3, mfc="none", mec="k", zorder=4, label="drill")
