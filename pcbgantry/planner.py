@@ -232,7 +232,9 @@ def passes_v2(c2, a, L):
 
     backward: e_i^2 = min_{k >= i} (c_k^2 + 2 S_k) - 2 S_i   (a reversed cumulative minimum)
     forward:  x_i^2 = 2 S_i + min_{k <= i} (e_k^2 - 2 S_k)   (a cumulative minimum)
-    with 2 S_k = sum_{j < k} 2 a_j L_j, in extended precision.
+    with 2 S_k = sum_{j < k} 2 a_j L_j, each term 2 a_j L_j rounded to float64 (to 1e-16 of
+    itself, as exact as a_j and L_j are), the sums, minima and differences in extended precision
+    (so S_k - S_i keeps the precision of the terms between i and k however long the program).
 
     Worked in blocks (carrying the running sum and minima across them), so the temporaries stay
     in the cache; the numbers are those of the whole-array form (the same operations in the same
@@ -243,7 +245,8 @@ def passes_v2(c2, a, L):
     S[0] = 0
     for lo, hi in _blocks(n1 - 1):      # S[lo] is final: prepend it to the block's terms
         blk = S[lo:hi + 1]
-        blk[1:] = 2.0 * a[lo:hi].astype(ld) * L[lo:hi].astype(ld)
+        # the terms 2 a L in float64 (as exact as a and L are), summed in extended precision
+        blk[1:] = 2.0 * a[lo:hi] * L[lo:hi]
         np.cumsum(blk, out=blk)
     f = np.empty(n1, dtype=ld)          # e - S, e from the backward pass
     carry = ld(np.inf)

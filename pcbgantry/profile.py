@@ -139,31 +139,47 @@ class Profile:
         Returns (t0, s0, v0, a0, j) arrays of shape (5 N,): on piece k, for local time t in
         [t0, t0 + duration), with dt = t - t0, s = s0 + v0 dt + a0 dt^2 / 2 + j dt^3 / 6,
         v = v0 + a0 dt + j dt^2 / 2, a = a0 + j dt, jerk = j."""
-        n = len(self)
-        a = self.accel
-        d = self.phase_durations()
-        t0 = self.phase_starts()
+        return tuple(x.ravel() for x in self.piece_table(0, len(self)))
+
+    def piece_table(self, lo, hi):
+        """``pieces`` of moves lo .. hi - 1 as (hi - lo, 5) arrays (t0, s0, v0, a0, j), built a
+        column (phase) at a time (most of the 5 x 5 entries are 0 or a copy)."""
+        sl = slice(lo, hi)
+        ta, bu, tc, bd = self.t_accel[sl], self.blend_up[sl], self.t_cruise[sl], self.blend_down[sl]
+        a, vp, ve = self.accel[sl], self.v_peak[sl], self.v_entry[sl]
+        n = len(ta)
+        t0 = np.empty((n, N_PHASES))
+        s0 = np.empty((n, N_PHASES))
         vel = np.empty((n, N_PHASES))
         acc = np.empty((n, N_PHASES))
         jerk = np.zeros((n, N_PHASES))
-        vel[:, 0] = self.v_entry                                  # eq. 36 (from v0)
-        vel[:, 1] = self.v_peak - a * self.blend_up / 2.0         # v_b of eq. 39 (side form)
-        vel[:, 2] = self.v_peak                                   # v_mp, eq. 39 (or the cruise)
-        vel[:, 3] = self.v_peak
-        vel[:, 4] = self.v_peak - a * self.blend_down / 2.0       # v_b again, start of eq. 42
+        t0[:, 0] = 0.0                                            # phase starts (local)
+        t0[:, 1] = ta
+        np.add(ta, bu, out=t0[:, 2])
+        np.add(t0[:, 2], tc, out=t0[:, 3])
+        np.add(t0[:, 3], bd, out=t0[:, 4])
+        vel[:, 0] = ve                                            # eq. 36 (from v0)
+        vel[:, 1] = vp - a * bu / 2.0                             # v_b of eq. 39 (side form)
+        vel[:, 2] = vp                                            # v_mp, eq. 39 (or the cruise)
+        vel[:, 3] = vp
+        vel[:, 4] = vp - a * bd / 2.0                             # v_b again, start of eq. 42
         acc[:, 0] = a
         acc[:, 1] = a
         acc[:, 2] = 0.0
         acc[:, 3] = 0.0
-        acc[:, 4] = -a
+        np.negative(a, out=acc[:, 4])
         with np.errstate(divide="ignore", invalid="ignore"):
-            jerk[:, 1] = np.where(self.blend_up > 0, -a / self.blend_up, 0.0)      # eq. 37: jerk -a/h
-            jerk[:, 3] = np.where(self.blend_down > 0, -a / self.blend_down, 0.0)
-        # distance covered by each phase (exact integrals of the pieces)
-        dist = vel * d + acc * d * d / 2.0 + jerk * d * d * d / 6.0
-        s0 = np.zeros((n, N_PHASES))
-        np.cumsum(dist[:, :-1], axis=1, out=s0[:, 1:])
-        return t0.ravel(), s0.ravel(), vel.ravel(), acc.ravel(), jerk.ravel()
+            jerk[:, 1] = np.where(bu > 0, -a / bu, 0.0)           # eq. 37: jerk -a/h
+            jerk[:, 3] = np.where(bd > 0, -a / bd, 0.0)
+        # distance covered by each phase (exact integrals of the pieces), summed into starts
+        s0[:, 0] = 0.0
+        s0[:, 1] = ve * ta + a * ta * ta / 2.0
+        d1 = vel[:, 1] * bu + a * bu * bu / 2.0 + jerk[:, 1] * bu * bu * bu / 6.0
+        np.add(s0[:, 1], d1, out=s0[:, 2])
+        np.add(s0[:, 2], vp * tc, out=s0[:, 3])
+        d3 = vp * bd + jerk[:, 3] * bd * bd * bd / 6.0
+        np.add(s0[:, 3], d3, out=s0[:, 4])
+        return t0, s0, vel, acc, jerk
 
     def evaluate(self, index, t, pieces=None):
         """Path position s, velocity v, acceleration a and jerk at local times ``t`` of moves
@@ -183,6 +199,11 @@ class Profile:
         return s, v, a, jk.copy()
 
 
+#: Moves per block in ``solve``: the temporaries of one block stay in the CPU cache (about
+#: 3x faster per operation than on whole 1e6-row arrays, and far less memory).
+CHUNK = 16384
+
+
 def solve(length, v_entry, v_exit, v_max, accel, blend, hold=None) -> Profile:
     """Profiles of moves of ``length`` from ``v_entry`` to ``v_exit`` with speed limit ``v_max``,
     path acceleration ``accel`` and blend half-width (upper bound) ``blend`` (all broadcast).
@@ -190,114 +211,136 @@ def solve(length, v_entry, v_exit, v_max, accel, blend, hold=None) -> Profile:
     ``hold`` (s) adds a stop of that time as a zero-speed cruise (DWELL rows: length 0, v = 0).
     Needs 0 <= v_entry, v_exit <= v_max, accel > 0, blend >= 0 and |v_exit^2 - v_entry^2| <= 2 a
     length (to ``FEASIBILITY_RTOL``); raises ValueError otherwise.
+
+    Worked in blocks of ``CHUNK`` moves (elementwise, so the result does not depend on it).
     """
     L, v0, v1, vmax, a, h = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
                                                    (length, v_entry, v_exit, v_max, accel, blend)))
-    L, v0, v1, vmax, a, h = (np.array(x, dtype=float).ravel() for x in (L, v0, v1, vmax, a, h))
-    if not (np.all(np.isfinite(L)) and np.all(L >= 0)):
-        raise ValueError("profile: lengths must be finite and >= 0")
-    if not (np.all(a > 0) and np.all(np.isfinite(a))):
-        raise ValueError("profile: accelerations must be finite and > 0")
-    if not (np.all(h >= 0) and np.all(np.isfinite(h))):
-        raise ValueError("profile: blends must be finite and >= 0")
-    if not (np.all(v0 >= 0) and np.all(v1 >= 0) and np.all(np.isfinite(v0)) and np.all(np.isfinite(v1))):
-        raise ValueError("profile: entry and exit speeds must be finite and >= 0")
-    if not np.all(vmax > 0) or np.any(np.isnan(vmax)):
-        raise ValueError("profile: speed limits must be > 0")
-    tol = 1e-12 * vmax
-    if np.any(v0 > vmax + tol) or np.any(v1 > vmax + tol):
-        raise ValueError("profile: entry/exit speed above the speed limit")
-    v0 = np.minimum(v0, vmax)
-    v1 = np.minimum(v1, vmax)
-
-    vmx = np.maximum(v0, v1)
-    vmn = np.minimum(v0, v1)
-    g = vmx - vmn                      # the speed change the move must make at least
-    g_up = vmx - v0                    # exact: one of g_up, g_dn is 0, the other is g
-    g_dn = vmx - v1
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # pure ramp distance (v_max^2 - v_min^2) / (2 a), and the excess the move has beyond it
-        ramp = g * (vmn + vmx) / (2.0 * a)
-        excess = L - ramp
-        # rounding slack: FEASIBILITY_RTOL of the length plus what a few ulps of the speeds are
-        # worth in distance (two close speeds in float64 fix their difference only to ~ulp(v))
-        slack = FEASIBILITY_RTOL * L + 16.0 * np.finfo(float).eps * vmx * vmx / a
-        if np.any(excess < -slack):
-            bad = int(np.flatnonzero(excess < -slack)[0])
-            raise ValueError(f"profile: move {bad} cannot change speed from {v0[bad]:g} to "
-                             f"{v1[bad]:g} over {L[bad]:g} at acceleration {a[bad]:g}")
-        # within the slack the move is a pure ramp at a: the limit holds, the distance covered is
-        # the ramp's (longer than L by at most the slack, a sub-nanometre end-point error)
-        excess = np.maximum(excess, 0.0)
-
-        # -- regime 0: the length barely allows the speed change: the vertex sits at the end of
-        # the ramp (x = 0) and the half-blend there shrinks to fit: solve
-        # (a / 24) h'^2 - (v_max / 2) h' + excess = 0 for its smaller root.
-        F0 = _side(v0, g_up, h, a) + _side(v1, g_dn, h, a)
-        regime0 = L < F0
-        root = np.sqrt(np.maximum(vmx * vmx / 4.0 - a * excess / 6.0, 0.0))
-        den = vmx / 2.0 + root
-        h_ramp = np.where(den > 0, 2.0 * excess / np.where(den > 0, den, 1.0), 0.0)
-        h_ramp = np.minimum(h_ramp, np.minimum(h, 2.0 * g / a))
-
-        # -- cruise: the peak reaches v_max; each half-blend as long as its side allows
-        du = vmax - v0
-        dd = vmax - v1
-        finite = np.isfinite(vmax)
-        du_f = np.where(finite, du, 0.0)
-        dd_f = np.where(finite, dd, 0.0)
-        need = _side(v0, du_f, h, a) + _side(v1, dd_f, h, a)
-        cruise = finite & (L >= need) & ~regime0
-        t_cruise = np.where(cruise, (L - need) / np.where(finite, vmax, 1.0), 0.0)
-
-        # -- otherwise the peak v_peak = vmx + x solves F(x) = L, F piecewise quadratic in x:
-        # each side is "full" (its half-blend is h) once g_s + x >= a h / 2, else "short"
-        # (the side is a half-blend of 2 (g_s + x) / a alone).
-        xb_up = np.maximum(a * h / 2.0 - g_up, 0.0)
-        xb_dn = np.maximum(a * h / 2.0 - g_dn, 0.0)
-        x_lo = np.minimum(xb_up, xb_dn)
-        x_hi = np.maximum(xb_up, xb_dn)
-
-        def F(x):
-            return _side(v0, g_up + x, h, a) + _side(v1, g_dn + x, h, a)
-
-        both_full = L >= F(x_hi)
-        one_full = ~both_full & (L >= F(x_lo))
-        full_up = both_full | (one_full & (xb_up <= xb_dn))
-        full_dn = both_full | (one_full & (xb_up > xb_dn))
-
-        def coeffs(v_s, g_s, full):
-            # side distance as A x^2 + B x + C, with v_s + g_s = vmx
-            A = np.where(full, 1.0 / (2.0 * a), 4.0 / (3.0 * a))
-            B = np.where(full, vmx / a + h / 2.0, 2.0 / (3.0 * a) * (4.0 * vmx - v_s))
-            C = np.where(full, g_s * (v_s + vmx) / (2.0 * a) + vmx * h / 2.0 - a * h * h / 24.0,
-                         2.0 / (3.0 * a) * g_s * (v_s + 2.0 * vmx))
-            return A, B, C
-
-        A1, B1, C1 = coeffs(v0, g_up, full_up)
-        A2, B2, C2 = coeffs(v1, g_dn, full_dn)
-        A, B = A1 + A2, B1 + B2
-        R = np.maximum(L - (C1 + C2), 0.0)
-        den = B + np.sqrt(B * B + 4.0 * A * R)
-        x = np.where(den > 0, 2.0 * R / np.where(den > 0, den, 1.0), 0.0)
-        x = np.clip(x, 0.0, np.where(finite, vmax - vmx, np.inf))
-
-    quad = ~regime0 & ~cruise
-    dv_up = np.where(cruise, du_f, np.where(quad, g_up + x, g_up))
-    dv_dn = np.where(cruise, dd_f, np.where(quad, g_dn + x, g_dn))
-    v_peak = np.where(cruise, vmax, np.where(quad, vmx + x, vmx))
-    hu = np.where(regime0, np.where(g_up > 0, h_ramp, 0.0), np.minimum(h, 2.0 * dv_up / a))
-    hd = np.where(regime0, np.where(g_dn > 0, h_ramp, 0.0), np.minimum(h, 2.0 * dv_dn / a))
-    t_acc = np.maximum(dv_up / a - hu / 2.0, 0.0)
-    t_dec = np.maximum(dv_dn / a - hd / 2.0, 0.0)
+    # L and a are kept in the Profile: copies, as before; the others are only read
+    L, a = (np.array(x, dtype=float).ravel() for x in (L, a))
+    v0, v1, vmax, h = (np.ascontiguousarray(x, dtype=float).ravel() for x in (v0, v1, vmax, h))
+    with np.errstate(invalid="ignore"):
+        if not (np.isfinite(L).all() and (L >= 0).all()):
+            raise ValueError("profile: lengths must be finite and >= 0")
+        if not ((a > 0).all() and np.isfinite(a).all()):
+            raise ValueError("profile: accelerations must be finite and > 0")
+        if not ((h >= 0).all() and np.isfinite(h).all()):
+            raise ValueError("profile: blends must be finite and >= 0")
+        if not ((v0 >= 0).all() and (v1 >= 0).all() and np.isfinite(v0).all() and np.isfinite(v1).all()):
+            raise ValueError("profile: entry and exit speeds must be finite and >= 0")
+        if not (vmax > 0).all():   # NaN fails too
+            raise ValueError("profile: speed limits must be > 0")
+        vtol = vmax + 1e-12 * vmax
+        if np.any(v0 > vtol) or np.any(v1 > vtol):
+            raise ValueError("profile: entry/exit speed above the speed limit")
+    n = len(L)
+    out = [np.empty(n) for _ in range(10)]   # v0, v_peak, v1, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn
+    for lo in range(0, n, CHUNK):
+        hi = min(lo + CHUNK, n)
+        _solve_block(L[lo:hi], v0[lo:hi], v1[lo:hi], vmax[lo:hi], a[lo:hi], h[lo:hi],
+                     [o[lo:hi] for o in out], lo)
+    v0, v_peak, v1, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn = out
     if hold is not None:
         hold = np.broadcast_to(np.asarray(hold, dtype=float), L.shape)
         if not (np.all(np.isfinite(hold)) and np.all(hold >= 0)):
             raise ValueError("profile: hold times must be finite and >= 0")
         if np.any((hold > 0) & ((L > 0) | (v0 > 0) | (v1 > 0))):
             raise ValueError("profile: a hold needs a zero-length move at rest")
-        t_cruise = t_cruise + hold
+        t_cruise += hold
     return Profile(L, v0, v_peak, v1, a, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn)
+
+
+def _solve_block(L, v0, v1, vmax, a, h, out, offset):
+    """``solve`` on one block (validated input); writes the ten output columns into ``out``."""
+    o_v0, o_vp, o_v1, o_hu, o_hd, o_ta, o_tc, o_td, o_du, o_dd = out
+    v0 = np.minimum(v0, vmax, out=o_v0)
+    v1 = np.minimum(v1, vmax, out=o_v1)
+
+    vmx = np.maximum(v0, v1)
+    vmn = np.minimum(v0, v1)
+    g = vmx - vmn                      # the speed change the move must make at least
+    g_up = vmx - v0                    # exact: one of g_up, g_dn is 0, the other is g
+    g_dn = vmx - v1
+    a2 = 2.0 * a
+    ah2 = a * h / 2.0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # pure ramp distance (v_max^2 - v_min^2) / (2 a), and the excess the move has beyond it
+        ramp = g * (vmn + vmx) / a2
+        excess = L - ramp
+        # rounding slack: FEASIBILITY_RTOL of the length plus what a few ulps of the speeds are
+        # worth in distance (two close speeds in float64 fix their difference only to ~ulp(v))
+        slack = FEASIBILITY_RTOL * L + 16.0 * np.finfo(float).eps * vmx * vmx / a
+        if np.any(excess < -slack):
+            bad = int(np.flatnonzero(excess < -slack)[0])
+            raise ValueError(f"profile: move {bad + offset} cannot change speed from {v0[bad]:g} to "
+                             f"{v1[bad]:g} over {L[bad]:g} at acceleration {a[bad]:g}")
+        # within the slack the move is a pure ramp at a: the limit holds, the distance covered is
+        # the ramp's (longer than L by at most the slack, a sub-nanometre end-point error)
+        excess = np.maximum(excess, 0.0, out=excess)
+
+        # -- regime 0: the length barely allows the speed change: the vertex sits at the end of
+        # the ramp (x = 0) and the half-blend there shrinks to fit: solve
+        # (a / 24) h'^2 - (v_max / 2) h' + excess = 0 for its smaller root.
+        # (one of g_up, g_dn is 0 and its side is exactly 0: the other side, from vmn, is F0)
+        F0 = _side(vmn, g, h, a)
+        regime0 = L < F0
+        root = np.sqrt(np.maximum(vmx * vmx / 4.0 - a * excess / 6.0, 0.0))
+        den = vmx / 2.0 + root
+        pos = den > 0
+        h_ramp = np.where(pos, 2.0 * excess / np.where(pos, den, 1.0), 0.0)
+        h_ramp = np.minimum(h_ramp, np.minimum(h, 2.0 * g / a))
+
+        # -- cruise: the peak reaches v_max; each half-blend as long as its side allows
+        du = vmax - v0
+        dd = vmax - v1
+        finite = np.isfinite(vmax)
+        all_finite = finite.all()
+        du_f = du if all_finite else np.where(finite, du, 0.0)
+        dd_f = dd if all_finite else np.where(finite, dd, 0.0)
+        need = _side(v0, du_f, h, a) + _side(v1, dd_f, h, a)
+        cruise = (L >= need) & ~regime0
+        if not all_finite:
+            cruise &= finite
+        t_cruise = np.where(cruise, (L - need) / (vmax if all_finite else np.where(finite, vmax, 1.0)), 0.0)
+
+        # -- otherwise the peak v_peak = vmx + x solves F(x) = L, F piecewise quadratic in x:
+        # each side is "full" (its half-blend is h) once g_s + x >= a h / 2, else "short"
+        # (the side is a half-blend of 2 (g_s + x) / a alone). One side starts at vmn and must
+        # gain g (the "low" side), the other at vmx (gains 0; the "high" side): the low side is
+        # full from x_lo = max(a h / 2 - g, 0), the high side from x_hi = a h / 2 >= x_lo. With
+        # a side full: A x^2 + B x + C, A = 1 / (2 a), B = vmx / a + h / 2, C = g_s (v_s + vmx)
+        # / (2 a) + vmx h / 2 - a h^2 / 24; short: A = 4 / (3 a), B = 2 (4 vmx - v_s) / (3 a),
+        # C = 2 g_s (v_s + 2 vmx) / (3 a). Summed, for (low, high) full / full, full / short,
+        # short / short, and F at the two break points:
+        #   F(x_hi) = ramp + 2 vmx h + 2 a h^2 / 3
+        #   F(x_lo) = ramp + vmx h / 2 - a h^2 / 24 + x_lo (11 x_lo / (6 a) + 3 vmx / a + h / 2)
+        x_lo = np.maximum(ah2 - g, 0.0)
+        vh = vmx * h
+        ahh = a * h * h
+        both_full = L >= ramp + (2.0 * vh + ahh * (2.0 / 3.0))
+        vmx_a = vmx / a
+        c_tf = vh / 2.0 - ahh / 24.0
+        lo_full = both_full | (L >= ramp + (c_tf + x_lo * ((11.0 / 6.0) * x_lo / a + 3.0 * vmx_a + h / 2.0)))
+        A = np.where(both_full, 1.0 / a, np.where(lo_full, (11.0 / 6.0) / a, (8.0 / 3.0) / a))
+        B = np.where(both_full, 2.0 * vmx_a + h,
+                     np.where(lo_full, 3.0 * vmx_a + h / 2.0, (2.0 / 3.0) * (7.0 * vmx - vmn) / a))
+        C = np.where(both_full, ramp + (vh - ahh / 12.0),
+                     np.where(lo_full, ramp + c_tf, (2.0 / 3.0) * g * (vmn + 2.0 * vmx) / a))
+        R = np.maximum(L - C, 0.0)
+        den = B + np.sqrt(B * B + 4.0 * A * R)
+        pos = den > 0
+        x = np.where(pos, 2.0 * R / np.where(pos, den, 1.0), 0.0)
+        x = np.clip(x, 0.0, (vmax - vmx) if all_finite else np.where(finite, vmax - vmx, np.inf))
+
+        quad = ~(regime0 | cruise)
+        o_du[...] = np.where(cruise, du_f, np.where(quad, g_up + x, g_up))
+        o_dd[...] = np.where(cruise, dd_f, np.where(quad, g_dn + x, g_dn))
+        o_vp[...] = np.where(cruise, vmax, np.where(quad, vmx + x, vmx))
+        o_hu[...] = np.where(regime0, np.where(g_up > 0, h_ramp, 0.0), np.minimum(h, 2.0 * o_du / a))
+        o_hd[...] = np.where(regime0, np.where(g_dn > 0, h_ramp, 0.0), np.minimum(h, 2.0 * o_dd / a))
+        np.maximum(o_du / a - o_hu / 2.0, 0.0, out=o_ta)
+        np.maximum(o_dd / a - o_hd / 2.0, 0.0, out=o_td)
+        np.copyto(o_tc, t_cruise)
 
 
 def rest_to_rest(length, v_max, accel, blend) -> Profile:

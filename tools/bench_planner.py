@@ -3,9 +3,12 @@
 
 Programs of N moves made of zigzags (fill-like print passes) and arcs split into chords by
 GRBL's chord rule, built with numpy (no parsing). Prints, per size: planning rate (moves/s,
-excluding building the moves), sampling rate (samples/s), peak memory of each (tracemalloc, which
-numpy reports its buffers to), and Ruckig's per-move calculate() rate on the same moves (one
-axis along the move, the plan's v_entry/v_exit/v_limit/a, no jerk limit) in the same run.
+excluding building the moves), sampling rate (samples/s), each by wall time and by CPU time
+(time.process_time: the machine may be shared, wall time then says more about the neighbours),
+the peak memory of each (tracemalloc, which numpy reports its buffers to, in a separate untimed
+call; and the maximum resident set of a fresh subprocess per case, which includes the program
+and for sampling the plan), and Ruckig's per-move calculate() rate on the same moves (one axis
+along the move, the plan's v_entry/v_exit/v_limit/a, no jerk limit) in the same run.
 
     python tools/bench_planner.py [--sizes 100000 1000000] [--samples 3000000] [--ruckig 100000]
 """
@@ -13,8 +16,11 @@ axis along the move, the plan's v_entry/v_exit/v_limit/a, no jerk limit) in the 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
+import resource
+import subprocess
 import sys
 import time
 import tracemalloc
@@ -66,13 +72,16 @@ def synthetic_program(n: int, seed: int = 0) -> Moves:
 
 
 def best_of(f, repeat):
-    best = math.inf
+    """(best wall s, best CPU s, last result) over ``repeat`` calls."""
+    wall = cpu = math.inf
     out = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        out = None
+        t0, c0 = time.perf_counter(), time.process_time()
         out = f()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu, out
 
 
 def peak_mb(f):
@@ -84,11 +93,15 @@ def peak_mb(f):
     return peak / 1e6
 
 
+def maxrss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+
+
 def ruckig_rate(plan, limit):
     try:
         import ruckig
     except ImportError:
-        return None, 0
+        return None, None, 0
     otg, inp, tr = ruckig.Ruckig(1), ruckig.InputParameter(1), ruckig.Trajectory(1)
     inp.max_jerk = [float("inf")]
     inp.current_position = [0.0]
@@ -96,7 +109,7 @@ def ruckig_rate(plan, limit):
     L = plan.length[idx].tolist()
     v0, v1 = plan.v_entry[idx].tolist(), plan.v_exit[idx].tolist()
     vl, a = plan.v_limit[idx].tolist(), plan.a[idx].tolist()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(len(idx)):
         inp.target_position = [L[i] * (1 + 1e-12)]
         inp.current_velocity = [v0[i]]
@@ -104,7 +117,37 @@ def ruckig_rate(plan, limit):
         inp.max_velocity = [vl[i]]
         inp.max_acceleration = [a[i]]
         otg.calculate(inp, tr)
-    return len(idx) / (time.perf_counter() - t0), len(idx)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return len(idx) / wall, len(idx) / max(cpu, 1e-9), len(idx)
+
+
+def run_case(case, n, samples, repeat, ruckig_n):
+    """One case in this (fresh) process; returns a dict (printed as JSON by --case)."""
+    m = default_machine()
+    mv = synthetic_program(n)
+    res = {"case": case, "n": len(mv)}
+    if case == "plan":
+        rss0 = maxrss_mb()
+        wall, cpu, plan = best_of(lambda: plan_moves(mv, m), repeat)
+        res.update(wall=wall, cpu=cpu, cycle_time=plan.cycle_time, rss_before=rss0, rss=maxrss_mb())
+        res["tracemalloc"] = peak_mb(lambda: plan_moves(mv, m))
+        res["ruckig_rate"], res["ruckig_cpu_rate"], res["ruckig_n"] = ruckig_rate(plan, ruckig_n)
+    else:
+        plan = plan_moves(mv, m)
+        rate_hz = samples / plan.cycle_time
+        rss0 = maxrss_mb()
+        wall, cpu, traj = best_of(lambda: sample(plan, m, rate_hz), repeat)
+        res.update(wall=wall, cpu=cpu, n_samples=len(traj), rate_hz=rate_hz, rss_before=rss0, rss=maxrss_mb())
+        del traj
+        res["tracemalloc"] = peak_mb(lambda: sample(plan, m, rate_hz))
+    return res
+
+
+def subprocess_case(case, n, args):
+    cmd = [sys.executable, os.path.abspath(__file__), "--case", case, "--sizes", str(n),
+           "--samples", str(args.samples), "--repeat", str(args.repeat), "--ruckig", str(args.ruckig)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def main(argv=None):
@@ -113,35 +156,38 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=3_000_000, help="samples per sampling run")
     ap.add_argument("--ruckig", type=int, default=100_000, help="moves timed with Ruckig per size")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--dense", type=int, default=10_000, help="moves of the dense-sampling case (0: skip)")
+    ap.add_argument("--case", choices=("plan", "sample"), help=argparse.SUPPRESS)  # internal
     args = ap.parse_args(argv)
-    m = default_machine()
+    if args.case:
+        print(json.dumps(run_case(args.case, args.sizes[0], args.samples, args.repeat, args.ruckig)))
+        return
     print(f"pcbgantry planner benchmark (numpy {np.__version__}, {os.cpu_count()} cpus, "
-          f"load {os.getloadavg()[0]:.1f})")
+          f"load {os.getloadavg()[0]:.1f}); rates by wall time / by CPU time, best of {args.repeat};")
+    print("memory: tracemalloc peak of the call / max RSS of its subprocess (before the call)")
     for n in args.sizes:
-        mv = synthetic_program(n)
-        t_plan, plan = best_of(lambda: plan_moves(mv, m), args.repeat)
-        mem_plan = peak_mb(lambda: plan_moves(mv, m))
-        rate_hz = args.samples / plan.cycle_time
-        t_samp, traj = best_of(lambda: sample(plan, m, rate_hz), args.repeat)
-        n_samp = len(traj)
-        del traj
-        mem_samp = peak_mb(lambda: sample(plan, m, rate_hz))
-        rk_rate, rk_n = ruckig_rate(plan, args.ruckig)
-        print(f"\n{len(mv):,} moves (zigzags + arcs), cycle time {plan.cycle_time:.1f} s")
-        print(f"  look-ahead planning : {len(mv) / t_plan:12,.0f} moves/s   ({t_plan * 1e3:.1f} ms, "
-              f"peak {mem_plan:.0f} MB)")
-        print(f"  trajectory sampling : {n_samp / t_samp:12,.0f} samples/s ({n_samp:,} samples at "
-              f"{rate_hz:.0f} Hz in {t_samp * 1e3:.1f} ms, peak {mem_samp:.0f} MB)")
-        if rk_rate:
-            print(f"  ruckig calculate()  : {rk_rate:12,.0f} moves/s   (per move, on the first {rk_n:,} moves)")
-        print(f"  planner / ruckig    : {len(mv) / t_plan / rk_rate:12.1f} x" if rk_rate else "")
-    # dense sampling: many samples per piece (the per-sample cost, not the per-piece set-up)
-    sub = synthetic_program(10_000)
-    plan = plan_moves(sub, m)
-    rate_hz = args.samples / plan.cycle_time
-    t_samp, traj = best_of(lambda: sample(plan, m, rate_hz), args.repeat)
-    print(f"\ndense sampling, {len(sub):,} moves at {rate_hz:.0f} Hz: {len(traj) / t_samp:12,.0f} samples/s "
-          f"({len(traj):,} samples in {t_samp * 1e3:.1f} ms)")
+        p = subprocess_case("plan", n, args)
+        s = subprocess_case("sample", n, args)
+        print(f"\n{p['n']:,} moves (zigzags + arcs), cycle time {p['cycle_time']:.1f} s")
+        print(f"  look-ahead planning : {p['n'] / p['wall']:12,.0f} / {p['n'] / p['cpu']:12,.0f} moves/s   "
+              f"({p['wall'] * 1e3:.0f} / {p['cpu'] * 1e3:.0f} ms; peak {p['tracemalloc']:.0f} MB / "
+              f"RSS {p['rss']:.0f} MB ({p['rss_before']:.0f}))")
+        print(f"  trajectory sampling : {s['n_samples'] / s['wall']:12,.0f} / {s['n_samples'] / s['cpu']:12,.0f} "
+              f"samples/s ({s['n_samples']:,} at {s['rate_hz']:.0f} Hz in {s['wall'] * 1e3:.0f} / "
+              f"{s['cpu'] * 1e3:.0f} ms; peak {s['tracemalloc']:.0f} MB / RSS {s['rss']:.0f} MB "
+              f"({s['rss_before']:.0f}))")
+        if p["ruckig_rate"]:
+            rk, rkc = p["ruckig_rate"], p["ruckig_cpu_rate"]
+            print(f"  ruckig calculate()  : {rk:12,.0f} / {rkc:12,.0f} moves/s   (per move, on the first "
+                  f"{p['ruckig_n']:,} moves)")
+            print(f"  planner / ruckig    : {p['n'] / p['wall'] / rk:12.1f} / {p['n'] / p['cpu'] / rkc:12.1f} x")
+    if args.dense:
+        # dense sampling: many samples per piece (the per-sample cost, not the per-piece set-up)
+        s = subprocess_case("sample", args.dense, args)
+        print(f"\ndense sampling, {s['n']:,} moves at {s['rate_hz']:.0f} Hz: "
+              f"{s['n_samples'] / s['wall']:12,.0f} / {s['n_samples'] / s['cpu']:12,.0f} samples/s "
+              f"({s['n_samples']:,} samples in {s['wall'] * 1e3:.0f} / {s['cpu'] * 1e3:.0f} ms; "
+              f"peak {s['tracemalloc']:.0f} MB / RSS {s['rss']:.0f} MB ({s['rss_before']:.0f}))")
 
 
 if __name__ == "__main__":
