@@ -261,6 +261,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--following-error", type=_positive, default=1.0, metavar="MM",
                    help="drives' following-error window 0x6065 (default 1 mm); the host trips at twice it")
     g.add_argument("--json", metavar="FILE", help="also write the summary as JSON")
+    g.add_argument("--feedback-timeout", type=_positive, default=0.1, metavar="S",
+                   help="how long a cycle waits for a drive's TPDO1 before it counts as missing (default 0.1 s)")
+    g.add_argument("--heartbeat-timeout", type=_positive, metavar="S",
+                   help="a drive is lost after this long without a heartbeat (default 3 heartbeat periods)")
+    g.add_argument("--sdo-timeout", type=_positive, default=0.5, metavar="S", help="SDO answer timeout (default 0.5 s)")
+    g.add_argument("--state-timeout", type=_positive, default=0.5, metavar="S",
+                   help="time a drive may take for a CiA 402 state change (default 0.5 s)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     p = sub.add_parser("can", help="CAN helpers", description="CAN helpers.")
@@ -474,7 +481,9 @@ def cmd_stream(args) -> int:
     try:
         summary = stream(bus, source, m, period_s=args.period, log_path=args.log, fast=args.fast,
                          nodes=args.nodes, following_error_mm=args.following_error, bitrate=args.bitrate,
-                         stop_event=stop, channel_name=args.channel)
+                         stop_event=stop, channel_name=args.channel,
+                         feedback_timeout_s=args.feedback_timeout, heartbeat_timeout_s=args.heartbeat_timeout,
+                         sdo_timeout_s=args.sdo_timeout, state_timeout_s=args.state_timeout)
     except StreamError as e:
         print(f"{PROG}: stream refused: {e}", file=sys.stderr)
         return 1

@@ -73,9 +73,10 @@ def top_copper() -> str:
     s.append("D10*\n")
     s.append(xy(4.0, 10.54) + "D02*\n" + xy(4.0, 12.0) + "D01*\n" + xy(6.0, 14.0) + "D01*\n")
     s.append(xy(12.0, 14.0) + "D01*\n")
-    # Resistor to LED anode: a quarter arc (single quadrant, G74) then straight.
+    # Resistor to LED anode: a quarter arc (G75 multi quadrant; single-quadrant G74 is deprecated
+    # since Gerber revision 2021.02 and tested in tests/test_gerber.py) then straight.
     s.append(xy(18.0, 14.0) + "D02*\n" + xy(21.0, 14.0) + "D01*\n")
-    s.append("G74*\nG02*\n" + xy(24.0, 11.0) + "I0J3000000D01*\nG01*\n")
+    s.append("G75*\nG02*\n" + xy(24.0, 11.0) + "I0J-3000000D01*\nG01*\n")
     s.append(xy(24.0, 10.54) + "D01*\n")
     # Power trace (wide): header pin 1 to the via, with a multi-quadrant half circle (G75).
     s.append("D11*\n")
