@@ -1,0 +1,1053 @@
+"""Gerber (RS-274X) reader: a parser backend finds the graphics objects, one builder makes the Layer.
+
+Two backends sit behind ``read_gerber``: gerbonara (default; fast and reads many CAD dialects) and
+pygerber (its Parser2 command buffer; slower and stricter). Both feed the same ``_Features``
+collector (everything in mm, arcs already flattened), so the geometry, the polarity rules and the
+draw centrelines are built by one piece of code and the two backends cross-check each other.
+
+Geometry is built with shapely 2 array functions: strokes (chained draws of one aperture) are
+buffered per aperture, flashes are copies of one template per aperture moved by
+``shapely.transform``, and each run of same-polarity objects is merged by one (disjoint-subset)
+union; a clear run is then subtracted from what was drawn before it (file order). The image so
+far is kept as disjoint polygons with boxes (``_Canvas``), so each later run only touches its
+neighbourhood and files that switch polarity thousands of times stay fast.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import math
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import shapely
+import shapely.affinity
+from shapely.geometry.base import BaseGeometry
+
+from ..errors import InputError
+from .detect import looks_like_gerber
+from .layer import Draws, Layer
+
+BACKENDS = ("gerbonara", "pygerber")
+
+# No board is 100 m across; a coordinate beyond this is a format error (wrong %FS digits, garbage)
+# and would make arc flattening and geometry sizes meaningless.
+MAX_COORD_MM = 1.0e5
+# One arc never needs more chords than this; beyond it the chord error grows (with a warning).
+MAX_ARC_SEGMENTS = 10_000
+# Upper bound on all flattened points of a layer, so a hostile file cannot exhaust memory.
+MAX_POINTS = 20_000_000
+
+_EMPTY = shapely.Polygon()
+_INCH = 25.4
+
+
+# --------------------------------------------------------------------------------------------
+# small geometry helpers
+
+
+def arc_segment_count(radius: float, sweep: float, tol: float) -> int:
+    """Chords for an arc, GRBL's rule: floor(sweep r / 2 / sqrt(tol (2 r - tol))), at least one."""
+    if radius <= tol / 2 or sweep <= 0.0:
+        return 1
+    return max(1, int(math.floor(0.5 * sweep * radius / math.sqrt(tol * (2.0 * radius - tol)))))
+
+
+def flatten_arc(p1, p2, centre, clockwise: bool, tol: float):
+    """Points (n+1, 2) along an arc, first and last exactly ``p1`` and ``p2``; and whether capped.
+
+    Start and end at the same point mean a full circle (multi-quadrant mode; single-quadrant
+    parsers drop such arcs before they get here). The radius is blended from the start radius to
+    the end radius, since rounded file coordinates rarely put both ends on one circle.
+    """
+    x1, y1 = p1
+    x2, y2 = p2
+    cx, cy = centre
+    r1 = math.hypot(x1 - cx, y1 - cy)
+    r2 = math.hypot(x2 - cx, y2 - cy)
+    a1 = math.atan2(y1 - cy, x1 - cx)
+    a2 = math.atan2(y2 - cy, x2 - cx)
+    tau = 2.0 * math.pi
+    sweep = ((a1 - a2) if clockwise else (a2 - a1)) % tau
+    r = max(r1, r2)
+    if math.hypot(x2 - x1, y2 - y1) <= 1e-9 * max(1.0, r):
+        sweep = tau
+    n = arc_segment_count(r, sweep, tol)
+    if sweep == tau:
+        n = max(n, 3)  # a full circle needs a polygon, not a back-and-forth chord
+    capped = n > MAX_ARC_SEGMENTS
+    n = min(n, MAX_ARC_SEGMENTS)
+    t = np.linspace(0.0, 1.0, n + 1)
+    ang = a1 + (-sweep if clockwise else sweep) * t
+    rad = r1 + (r2 - r1) * t
+    pts = np.empty((n + 1, 2))
+    pts[:, 0] = cx + rad * np.cos(ang)
+    pts[:, 1] = cy + rad * np.sin(ang)
+    pts[0] = (x1, y1)
+    pts[-1] = (x2, y2)
+    return pts, capped
+
+
+def circle_quad_segs(radius: float, tol: float) -> int:
+    """Segments per quarter circle so the polygon stays within ``tol`` of the circle (8..128)."""
+    if radius <= tol:
+        return 8
+    half_step = math.acos(1.0 - tol / radius)
+    return int(min(128, max(8, math.ceil((math.pi / 2) / (2.0 * half_step)))))
+
+
+def _circle(d: float, tol: float, x: float = 0.0, y: float = 0.0) -> BaseGeometry:
+    if d <= 0:
+        return _EMPTY
+    return shapely.Point(x, y).buffer(d / 2, quad_segs=circle_quad_segs(d / 2, tol))
+
+
+def _rotate_pts(pts: np.ndarray, deg: float) -> np.ndarray:
+    """Rotate (k, 2) points counter-clockwise about the origin (Gerber's rotation sense)."""
+    if deg == 0:
+        return pts
+    a = math.radians(deg)
+    c, s = math.cos(a), math.sin(a)
+    return pts @ np.array([[c, s], [-s, c]])
+
+
+def _rect(w: float, h: float, x: float = 0.0, y: float = 0.0, deg: float = 0.0) -> BaseGeometry:
+    """A w x h rectangle centred on (x, y), then rotated about the origin by ``deg``."""
+    if w <= 0 or h <= 0:
+        return _EMPTY
+    pts = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) + (x, y)
+    return shapely.Polygon(_rotate_pts(pts, deg))
+
+
+def _obround(w: float, h: float, tol: float) -> BaseGeometry:
+    if w <= 0 or h <= 0:
+        return _EMPTY
+    r = min(w, h) / 2
+    a = (w - h) / 2 if w > h else 0.0
+    b = (h - w) / 2 if h > w else 0.0
+    if a == 0 and b == 0:
+        return _circle(w, tol)
+    line = shapely.LineString([(-a, -b), (a, b)])
+    return line.buffer(r, quad_segs=circle_quad_segs(r, tol))
+
+
+def _regular_polygon(d: float, n: int, deg: float, x: float = 0.0, y: float = 0.0) -> BaseGeometry:
+    """n-gon on a circle of diameter d about (x, y), first vertex at ``deg`` counter-clockwise."""
+    n = int(round(n))
+    if d <= 0 or n < 3:
+        return _EMPTY
+    a = np.radians(deg) + 2 * np.pi * np.arange(n) / n
+    return shapely.Polygon(np.column_stack([x + d / 2 * np.cos(a), y + d / 2 * np.sin(a)]))
+
+
+def _with_hole(shape: BaseGeometry, hole_d, tol: float) -> BaseGeometry:
+    # A standard aperture's hole is transparent: it is cut from the flash only, not from the image.
+    if hole_d and hole_d > 0:
+        return shape.difference(_circle(hole_d, tol))
+    return shape
+
+
+def _polygonal(g: BaseGeometry) -> BaseGeometry:
+    """Only the polygons of a geometry (make_valid may leave lines and points behind)."""
+    if g.geom_type in ("Polygon", "MultiPolygon"):
+        return g
+    parts = [p for p in shapely.get_parts(g) if p.geom_type in ("Polygon", "MultiPolygon")]
+    return shapely.union_all(parts) if parts else _EMPTY
+
+
+@dataclass
+class _Aperture:
+    """An aperture resolved to geometry in mm at the origin."""
+
+    shape: BaseGeometry  # flashed dark area (holes cut out)
+    width: float  # stroke width: circle diameter; rectangle/obround smaller side; else hull's
+    round: bool  # a stroke is the centreline buffered by width/2 (circles)
+    hull: np.ndarray | None = None  # (k, 2) convex outline stroked by Minkowski sum otherwise
+
+    @classmethod
+    def from_shape(cls, shape: BaseGeometry, width: float | None = None) -> "_Aperture":
+        shape = _polygonal(shape)
+        hull = None
+        if not shape.is_empty:
+            h = shape.convex_hull
+            if h.geom_type == "Polygon":
+                hull = np.asarray(h.exterior.coords)[:-1]
+        if width is None:
+            if shape.is_empty:
+                width = 0.0
+            else:
+                x0, y0, x1, y1 = shape.bounds
+                width = min(x1 - x0, y1 - y0)
+        return cls(shape, float(width), False, hull)
+
+    @classmethod
+    def circle(cls, d: float, hole_d, tol: float) -> "_Aperture":
+        return cls(_with_hole(_circle(d, tol), hole_d, tol), float(max(d, 0.0)), True)
+
+
+# --------------------------------------------------------------------------------------------
+# what a parser found, in file order
+
+
+class _Features:
+    """Draws, flashes and regions in file order, in mm, with polarity runs.
+
+    A *run* is a stretch of objects of one polarity; a new run starts at every polarity change.
+    Inside a run order does not matter (a union), between runs it does (a clear run subtracts).
+    """
+
+    def __init__(self, path: str, tol: float):
+        self.path = path
+        self.tol = tol
+        self.apertures: list[_Aperture] = []
+        self._ap_index: dict = {}
+        self._keep: list = []  # keeps keyed objects alive so id() keys stay unique
+        self.run = -1
+        self.run_dark: list[bool] = []
+        self.draw_pts: list[np.ndarray] = []
+        self.draw_ap: list[int] = []
+        self.draw_run: list[int] = []
+        self.draw_line: list[int] = []
+        self.flash_xy: list[tuple[float, float]] = []
+        self.flash_ap: list[int] = []
+        self.flash_run: list[int] = []
+        self.flash_line: list[int] = []
+        self.region_rings: list[np.ndarray] = []
+        self.region_run: list[int] = []
+        self.region_line: list[int] = []
+        self.n_points = 0
+        self.capped_arcs = 0
+        self.counts = {"draws": 0, "flashes": 0, "regions": 0}  # D01 draws, D03 flashes, contours
+        self.warnings: list[str] = []
+
+    # apertures
+    def aperture(self, key, obj, make: Callable[[], _Aperture]) -> int:
+        idx = self._ap_index.get(key)
+        if idx is None:
+            ap = make()
+            self._check_size(ap.shape.bounds if not ap.shape.is_empty else (0, 0, 0, 0), None)
+            idx = self._ap_index[key] = len(self.apertures)
+            self.apertures.append(ap)
+            self._keep.append(obj)
+        return idx
+
+    # checks
+    def _check_size(self, values, line):
+        if values and not max(abs(v) for v in values) <= MAX_COORD_MM:
+            raise InputError(
+                f"coordinate {max(values, key=abs):.6g} mm is beyond any board (limit "
+                f"{MAX_COORD_MM:.0e} mm); check the %FS format digits and units", self.path, line)
+
+    def _count(self, n, line):
+        self.n_points += n
+        if self.n_points > MAX_POINTS:
+            raise InputError(f"too many points after flattening arcs (more than {MAX_POINTS:,})",
+                             self.path, line)
+
+    def check_range(self, xy: np.ndarray, owner: np.ndarray, lines) -> None:
+        """All of ``xy`` (k, 2) within range, else InputError at the first bad object's line."""
+        bad = np.nonzero(~(np.abs(xy) <= MAX_COORD_MM).all(axis=1))[0]  # NaN is out of range too
+        if len(bad):
+            k = owner[bad[0]]
+            self._check_size(tuple(xy[bad[0]]), lines[k])
+
+    def _run(self, dark: bool) -> int:
+        if self.run < 0 or self.run_dark[self.run] != dark:
+            self.run += 1
+            self.run_dark.append(dark)
+        return self.run
+
+    # objects
+    def line(self, x1, y1, x2, y2, ap: int, dark: bool, line: int):
+        # coordinates of lines and flashes are range-checked in bulk by check_ranges()
+        self.n_points += 2
+        self.draw_pts.append(np.array([[x1, y1], [x2, y2]], dtype=float))
+        self.draw_ap.append(ap)
+        self.draw_run.append(self._run(dark))
+        self.draw_line.append(line)
+
+    def arc(self, p1, p2, centre, clockwise: bool, ap: int, dark: bool, line: int):
+        self._check_size((*p1, *p2, *centre), line)
+        pts, capped = flatten_arc(p1, p2, centre, clockwise, self.tol)
+        self.capped_arcs += capped
+        self._count(len(pts), line)
+        self.draw_pts.append(pts)
+        self.draw_ap.append(ap)
+        self.draw_run.append(self._run(dark))
+        self.draw_line.append(line)
+
+    def flash(self, x, y, ap: int, dark: bool, line: int):
+        self.flash_xy.append((x, y))
+        self.flash_ap.append(ap)
+        self.flash_run.append(self._run(dark))
+        self.flash_line.append(line)
+
+    def region(self, segments, dark: bool, line: int):
+        """``segments``: iterable of (p1, p2, None) for lines or (p1, p2, (clockwise, centre))."""
+        pts = []
+        for p1, p2, arc in segments:
+            if arc is None:
+                self._check_size((*p1, *p2), line)
+                pts.append(np.array([p1], dtype=float))
+            else:
+                cw, c = arc
+                self._check_size((*p1, *p2, *c), line)
+                a, capped = flatten_arc(p1, p2, c, cw, self.tol)
+                self.capped_arcs += capped
+                pts.append(a[:-1])
+        if not pts:
+            return
+        pts.append(np.array([p2], dtype=float))  # an unclosed contour keeps its last point
+        ring = np.concatenate(pts)
+        while len(ring) > 1 and (ring[-1] == ring[0]).all():
+            ring = ring[:-1]  # the ring closes itself; a repeated start would be a 0-length edge
+        self._count(len(ring), line)
+        self.region_rings.append(ring)
+        self.region_run.append(self._run(dark))
+        self.region_line.append(line)
+
+
+# --------------------------------------------------------------------------------------------
+# the one geometry builder
+
+
+def _translated(template: BaseGeometry, xy: np.ndarray) -> np.ndarray:
+    """Copies of ``template`` moved to each row of ``xy``, in one shapely.transform call."""
+    n = len(xy)
+    geoms = np.empty(n, dtype=object)
+    geoms[:] = [template] * n
+    counts = shapely.get_num_coordinates(geoms)
+    offsets = np.repeat(xy, counts, axis=0)
+    return shapely.transform(geoms, lambda c: c + offsets)
+
+
+# GEOS's disjoint-subset union (shapely >= 2.1) first splits the inputs into groups that do not
+# touch and unions each group alone: 1.6-3x faster than union_all on the corpus boards.
+_union_all = getattr(shapely, "disjoint_subset_union_all", shapely.union_all)
+
+
+def _union(parts: list) -> BaseGeometry:
+    if not parts:
+        return _EMPTY
+    if len(parts) == 1:
+        return parts[0]
+    return _union_all(np.asarray(parts, dtype=object))
+
+
+def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
+    f._count(0, None)
+    n_runs = f.run + 1
+    pad_parts: list[list] = [[] for _ in range(n_runs)]
+    draw_parts: list[list] = [[] for _ in range(n_runs)]
+    ap_width = np.array([a.width for a in f.apertures] or [0.0])
+    ap_round = np.array([a.round for a in f.apertures] or [True])
+
+    # ---- draws: centreline segments, and strokes (chains of draws) for the geometry
+    draws = Draws()
+    if f.draw_pts:
+        counts = np.fromiter((len(p) for p in f.draw_pts), dtype=np.int64, count=len(f.draw_pts))
+        pts = np.concatenate(f.draw_pts)
+        d_ap = np.asarray(f.draw_ap)
+        d_run = np.asarray(f.draw_run)
+        d_line = np.asarray(f.draw_line, dtype=np.int64)
+        n_draw = len(counts)
+        ends = np.cumsum(counts) - 1
+        starts = ends - counts + 1
+        draw_of_pt = np.repeat(np.arange(n_draw), counts)
+        f.check_range(pts, draw_of_pt, f.draw_line)
+        is_seg = draw_of_pt[:-1] == draw_of_pt[1:]
+        i = np.nonzero(is_seg)[0]
+        seg_draw = draw_of_pt[i]
+        draws = Draws(
+            segments=np.stack([pts[i], pts[i + 1]], axis=1),
+            widths=ap_width[d_ap[seg_draw]],
+            dark=np.asarray(f.run_dark)[d_run[seg_draw]],
+            lines=d_line[seg_draw],
+        )
+
+        # round apertures: chain draws that continue each other into one linestring
+        sel = np.nonzero(ap_round[d_ap] & (ap_width[d_ap] > 0))[0]
+        if len(sel):
+            first, last = pts[starts[sel]], pts[ends[sel]]
+            join = np.zeros(len(sel), dtype=bool)
+            join[1:] = ((d_ap[sel][1:] == d_ap[sel][:-1]) & (d_run[sel][1:] == d_run[sel][:-1])
+                        & (first[1:] == last[:-1]).all(axis=1))
+            stroke_of_draw = np.full(n_draw, -1)
+            stroke_of_draw[sel] = np.cumsum(~join) - 1
+            keep = stroke_of_draw[draw_of_pt] >= 0
+            keep[starts[sel[join]]] = False
+            lines = shapely.linestrings(pts[keep], indices=stroke_of_draw[draw_of_pt[keep]])
+            s_ap = d_ap[sel][~join]
+            s_run = d_run[sel][~join]
+            geoms = np.empty(len(lines), dtype=object)
+            for a in np.unique(s_ap):
+                m = s_ap == a
+                r = ap_width[a] / 2
+                geoms[m] = shapely.buffer(lines[m], r, quad_segs=circle_quad_segs(r, f.tol))
+            for run in np.unique(s_run):
+                draw_parts[run].extend(geoms[s_run == run])
+
+        # other apertures: each segment swept by the aperture's convex outline (Minkowski sum)
+        other = np.nonzero(~ap_round[d_ap[seg_draw]] & (ap_width[d_ap[seg_draw]] > 0))[0]
+        if len(other):
+            o_ap = d_ap[seg_draw[other]]
+            o_run = d_run[seg_draw[other]]
+            for a in np.unique(o_ap):
+                hull = f.apertures[a].hull
+                if hull is None:
+                    continue
+                m = other[o_ap == a]
+                k = len(hull)
+                s = draws.segments[m]
+                cloud = np.concatenate([s[:, 0, None, :] + hull, s[:, 1, None, :] + hull], axis=1)
+                mp = shapely.multipoints(cloud.reshape(-1, 2), indices=np.repeat(np.arange(len(m)), 2 * k))
+                geoms = shapely.convex_hull(mp)
+                runs_a = o_run[o_ap == a]
+                for run in np.unique(runs_a):
+                    draw_parts[run].extend(geoms[runs_a == run])
+
+    # ---- flashes: one template per aperture, moved
+    if f.flash_xy:
+        xy = np.asarray(f.flash_xy, dtype=float)
+        f.check_range(xy, np.arange(len(xy)), f.flash_line)
+        f_ap = np.asarray(f.flash_ap)
+        f_run = np.asarray(f.flash_run)
+        for a in np.unique(f_ap):
+            tmpl = f.apertures[a].shape
+            if tmpl.is_empty:
+                continue
+            m = f_ap == a
+            geoms = _translated(tmpl, xy[m])
+            runs_a = f_run[m]
+            for run in np.unique(runs_a):
+                pad_parts[run].extend(geoms[runs_a == run])
+
+    # ---- regions
+    if f.region_rings:
+        rings = [r for r in f.region_rings if len(r) >= 3]
+        r_run = np.asarray([run for r, run in zip(f.region_rings, f.region_run) if len(r) >= 3])
+        if rings:
+            counts = [len(r) for r in rings]
+            lr = shapely.linearrings(np.concatenate(rings), indices=np.repeat(np.arange(len(rings)), counts))
+            polys = shapely.polygons(lr)
+            bad = ~shapely.is_valid(polys)
+            if bad.any():
+                # cut-ins and rounding make rings touch themselves; make_valid keeps the
+                # even-odd reading of the outline (a cut-in hole stays a hole)
+                polys[bad] = [_polygonal(g) for g in shapely.make_valid(polys[bad])]
+            for run in np.unique(r_run):
+                pad_parts[run].extend(polys[r_run == run])
+
+    # ---- polarity in file order
+    dark, pads = _Canvas(), _Canvas()
+    for run in range(n_runs):
+        p = _union(pad_parts[run])
+        whole = _union(pad_parts[run] + draw_parts[run]) if draw_parts[run] else p
+        if whole.is_empty:
+            continue
+        if f.run_dark[run]:
+            dark.add(whole)
+            pads.add(p)
+        else:
+            dark.cut(whole)
+            pads.cut(whole)
+    return dark.geometry(), pads.geometry(), draws
+
+
+class _Canvas:
+    """The image so far as disjoint polygons with their bounding boxes.
+
+    A run is merged with (dark) or cut from (clear) only the polygons whose boxes meet its box,
+    so a file that switches polarity thousands of times (isolation cut pad by pad) costs the
+    size of each neighbourhood, not of the whole board, per switch.
+    """
+
+    def __init__(self):
+        self.parts: list[BaseGeometry] = []
+        self.boxes = np.zeros((0, 4))
+        self.alive = np.zeros(0, dtype=bool)
+        self.tiled = False  # tiles share edges: then the parts need one union at the end
+
+    def _near(self, g: BaseGeometry) -> np.ndarray:
+        x0, y0, x1, y1 = g.bounds
+        b = self.boxes
+        return np.nonzero(self.alive & (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1)
+                          & (b[:, 3] >= y0))[0]
+
+    TILE_VERTICES = 2000  # a bigger polygon is cut into tiles so later runs touch only a few
+
+    def _tiles(self, q: BaseGeometry) -> list[BaseGeometry]:
+        n = shapely.get_num_coordinates(q)
+        if n <= self.TILE_VERTICES:
+            return [q]
+        k = int(math.ceil(math.sqrt(n / (self.TILE_VERTICES / 4))))
+        x0, y0, x1, y1 = q.bounds
+        xs, ys = np.linspace(x0, x1, k + 1), np.linspace(y0, y1, k + 1)
+        gx0, gy0 = np.meshgrid(xs[:-1], ys[:-1])
+        gx1, gy1 = np.meshgrid(xs[1:], ys[1:])
+        cells = [shapely.clip_by_rect(q, a, b, c, d) for a, b, c, d in
+                 zip(gx0.ravel(), gy0.ravel(), gx1.ravel(), gy1.ravel())]
+        self.tiled = True
+        return [t for c in cells for t in shapely.get_parts(_polygonal(c)) if not t.is_empty]
+
+    def _near_tiled(self, g: BaseGeometry) -> np.ndarray:
+        """Parts near ``g``, big ones first cut into tiles (only when a later run meets them)."""
+        idx = self._near(g)
+        x0, y0, x1, y1 = g.bounds
+        big = [i for i in idx if shapely.get_num_coordinates(self.parts[i]) > self.TILE_VERTICES
+               and not (x0 <= self.boxes[i, 0] and y0 <= self.boxes[i, 1]
+                        and self.boxes[i, 2] <= x1 and self.boxes[i, 3] <= y1)]
+        if not big:
+            return idx
+        for i in big:
+            self._replace(np.array([i]), self.parts[i], tile=True)
+        return self._near(g)
+
+    def _replace(self, idx: np.ndarray, g: BaseGeometry, tile: bool = False) -> None:
+        self.alive[idx] = False
+        new = [q for q in shapely.get_parts(_polygonal(g)) if not q.is_empty]
+        if tile:
+            new = [t for q in new for t in self._tiles(q)]
+        if new:
+            self.parts.extend(new)
+            self.boxes = np.concatenate([self.boxes, shapely.bounds(np.asarray(new, dtype=object))])
+            self.alive = np.concatenate([self.alive, np.ones(len(new), dtype=bool)])
+        if len(self.parts) > 64 and self.alive.sum() < len(self.parts) // 2:  # compact
+            keep = np.nonzero(self.alive)[0]
+            self.parts = [self.parts[i] for i in keep]
+            self.boxes, self.alive = self.boxes[keep], self.alive[keep]
+
+    def _gather(self, idx: np.ndarray) -> BaseGeometry:
+        parts = np.asarray([self.parts[i] for i in idx], dtype=object)
+        if self.tiled:  # neighbouring tiles share edges: not a valid multipolygon
+            return _union_all(parts)
+        # the parts are disjoint, so their multipolygon is valid without an overlay
+        return shapely.multipolygons(parts)
+
+    def add(self, g: BaseGeometry) -> None:
+        if g.is_empty:
+            return
+        idx = self._near_tiled(g)
+        self._replace(idx, shapely.union(self._gather(idx), g) if len(idx) else g)
+
+    def cut(self, g: BaseGeometry) -> None:
+        idx = self._near_tiled(g)
+        if len(idx):
+            self._replace(idx, shapely.difference(self._gather(idx), g))
+
+    def geometry(self) -> BaseGeometry:
+        live = [self.parts[i] for i in np.nonzero(self.alive)[0]]
+        if not live:
+            return _EMPTY
+        if len(live) == 1:
+            return live[0]
+        return self._gather(np.nonzero(self.alive)[0])
+
+
+# --------------------------------------------------------------------------------------------
+# gerbonara backend
+
+
+_COMBINED_G = re.compile(r"^(G0?[1-3]|G7[0145]|G9[01]|G5[45])(G\d.*)$", re.DOTALL)
+
+
+@functools.lru_cache(maxsize=1)
+def _gerbonara_parser_class():
+    from gerbonara.rs274x import GerberParser
+
+    class ObjectLog(list):
+        """The parser's object list; tags each object with its source line and, while a
+        step-and-repeat block is open, routes objects into it (gerbonara 1.5 sends the block's
+        first object and its regions to the image instead)."""
+
+        def __init__(self, parser, block: bool = False):
+            super().__init__()
+            self.parser = parser
+            self.block = block
+
+        def append(self, obj):
+            if not hasattr(obj, "_pcbg_line"):
+                obj._pcbg_line = self.parser.lineno
+            p = self.parser
+            if not self.block and p.step_repeat_coords is not None:
+                list.append(p.step_repeat_objects, obj)
+            else:
+                super().append(obj)
+
+    class LineTrackingParser(GerberParser):
+        """gerbonara's parser with three fixes: source lines on objects, combined G-code blocks
+        (``G75G03X..D01``) split instead of ignored, and step-and-repeat that repeats every object
+        of the block (regions too) copy by copy in file order, in the file's own units."""
+
+        def __init__(self, target, **kw):
+            super().__init__(target, **kw)
+            target.objects = ObjectLog(self)
+
+        def _split_commands(self, data):
+            for cmd in super()._split_commands(data):
+                m = _COMBINED_G.match(cmd)
+                while m:
+                    self.line = m[1]
+                    yield m[1]
+                    cmd = m[2]
+                    m = _COMBINED_G.match(cmd)
+                self.line = cmd
+                yield cmd
+
+        def _parse_region_start(self, match):
+            super()._parse_region_start(match)
+            self.current_region._pcbg_line = self.lineno
+
+        def _parse_step_repeat(self, match):
+            if match["coords"]:
+                if self.step_repeat_coords is not None:
+                    raise SyntaxError("SR step-repeat opened inside an open step-repeat")
+                nx, ny = int(match["X"]), int(match["Y"])
+                i, j = float(match["I"]), float(match["J"])
+                if nx < 1 or ny < 1:
+                    raise SyntaxError("SR step-repeat X and Y counts must be at least 1")
+                if nx == 1 and ny == 1:
+                    return  # %SRX1Y1I0J0*% is how many tools say "no repeat"
+                self.step_repeat_coords = [(i * a, j * b) for a in range(nx) for b in range(ny)]
+                self.step_repeat_objects = ObjectLog(self, block=True)
+            else:
+                if self.step_repeat_coords is None:
+                    return  # a closing %SR*% with nothing open is harmless
+                coords, block = self.step_repeat_coords, self.step_repeat_objects
+                self.step_repeat_coords = self.step_repeat_objects = None
+                for dx, dy in coords:
+                    for obj in block:
+                        self.target.objects.append(_shifted(obj, dx, dy))
+
+    return LineTrackingParser
+
+
+def _shifted(obj, dx, dy):
+    """A copy of a gerbonara object moved by (dx, dy) in its own units (regions' arc centres too)."""
+    new = copy.copy(obj)
+    if hasattr(obj, "outline"):
+        new.outline = [(x + dx, y + dy) for x, y in obj.outline]
+        new.arc_centers = [None if a is None else (a[0], (a[1][0] + dx, a[1][1] + dy))
+                           if a[1][0] is not None else a for a in obj.arc_centers]
+    else:
+        new._offset(dx, dy)
+    return new
+
+
+def _gerbonara_aperture(ap, tol) -> _Aperture:
+    from gerbonara import apertures as ga
+    from gerbonara.utils import MM
+
+    def mm(v):
+        return None if v is None else MM(v, ap.unit)
+
+    if isinstance(ap, ga.CircleAperture):
+        return _Aperture.circle(mm(ap.diameter), mm(ap.hole_dia), tol)
+    if isinstance(ap, ga.RectangleAperture):
+        w, h = mm(ap.w), mm(ap.h)
+        return _Aperture.from_shape(_with_hole(_rect(w, h), mm(ap.hole_dia), tol), min(w, h))
+    if isinstance(ap, ga.ObroundAperture):
+        w, h = mm(ap.w), mm(ap.h)
+        return _Aperture.from_shape(_with_hole(_obround(w, h, tol), mm(ap.hole_dia), tol), min(w, h))
+    if isinstance(ap, ga.PolygonAperture):
+        # gerbonara 1.5 stores the file's rotation (degrees) unconverted in .rotation
+        d = mm(ap.diameter)
+        shape = _regular_polygon(d, ap.n_vertices, float(ap.rotation or 0.0))
+        return _Aperture.from_shape(_with_hole(shape, mm(ap.hole_dia), tol), d)
+    if isinstance(ap, ga.ApertureMacroInstance):
+        return _Aperture.from_shape(_gerbonara_macro_shape(ap, tol))
+    raise InputError(f"unsupported aperture {ap!r}")
+
+
+def _gerbonara_macro_shape(ap, tol) -> BaseGeometry:
+    """Evaluate an aperture macro's primitives ourselves (mm, exposure in order): gerbonara 1.5's
+    own conversion drops polygon centres, breaks thermals and rotated rectangles."""
+    from gerbonara.aperture_macros import primitive as amp
+    from gerbonara.utils import MM
+
+    macro = ap.macro
+    binding = {i + 1: float(v) for i, v in enumerate(ap.parameters)}
+    for k in range(1, macro.num_parameters + 1):
+        binding.setdefault(k, 0.0)  # missing modifiers read as 0, as gerbv does
+    shape = _EMPTY
+    for prim in macro.primitives:
+        if isinstance(prim, amp.Comment):
+            continue
+        c = prim.Calculator(prim, binding, MM)
+        if isinstance(prim, amp.Thermal):
+            # Thermal (code 7) has no exposure modifier (centre, outer, inner, gap, rotation);
+            # gerbonara 1.5 reads one, so its fields are shifted by one: undo that here
+            k = MM(1.0, prim.unit)
+            x, y, d_out, d_in, gap = k * float(c.exposure), c.x, c.y, c.d_outer, c.d_inner
+            rot = float(prim.gap_w.calculate(binding))
+            g = _thermal(x, y, d_out, d_in, gap, rot, tol)
+            exposure = 1
+        elif isinstance(prim, amp.Moire):
+            g = _moire(c, tol)
+            exposure = 1
+        else:
+            exposure = c.exposure
+            rot = c.rotation
+            if isinstance(prim, amp.Circle):
+                cx, cy = _rotate_pts(np.array([[c.x, c.y]]), rot)[0]
+                g = _circle(c.diameter, tol, cx, cy)
+            elif isinstance(prim, amp.VectorLine):
+                g = _vector_line(c.width, c.start_x, c.start_y, c.end_x, c.end_y, rot)
+            elif isinstance(prim, amp.CenterLine):
+                g = _rect(c.width, c.height, c.x, c.y, rot)
+            elif isinstance(prim, amp.Polygon):
+                cx, cy = _rotate_pts(np.array([[c.x, c.y]]), rot)[0]
+                g = _regular_polygon(c.diameter, c.n_vertices, rot, cx, cy)
+            elif isinstance(prim, amp.Outline):
+                pts = np.array([(c(x), c(y)) for x, y in prim.points], dtype=float)
+                g = _outline(_rotate_pts(pts, rot))
+            else:
+                raise InputError(f"unsupported aperture macro primitive {type(prim).__name__}")
+        if exposure:
+            shape = shapely.union(shape, g)
+        else:
+            shape = shapely.difference(shape, g)
+    return shape
+
+
+def _vector_line(w, x1, y1, x2, y2, deg) -> BaseGeometry:
+    L = math.hypot(x2 - x1, y2 - y1)
+    if w <= 0 or L == 0:
+        return _EMPTY
+    nx, ny = -(y2 - y1) / L * w / 2, (x2 - x1) / L * w / 2
+    pts = np.array([[x1 + nx, y1 + ny], [x1 - nx, y1 - ny], [x2 - nx, y2 - ny], [x2 + nx, y2 + ny]])
+    return shapely.Polygon(_rotate_pts(pts, deg))
+
+
+def _outline(pts: np.ndarray) -> BaseGeometry:
+    if len(pts) < 3:
+        return _EMPTY
+    p = shapely.Polygon(pts)
+    return p if p.is_valid else _polygonal(shapely.make_valid(p))
+
+
+def _thermal(x, y, d_out, d_in, gap, deg, tol) -> BaseGeometry:
+    ring = _circle(d_out, tol).difference(_circle(d_in, tol))
+    cross = shapely.union(_rect(d_out * 1.01, gap), _rect(gap, d_out * 1.01))
+    g = ring.difference(cross)
+    g = shapely.affinity.translate(g, x, y)
+    return shapely.affinity.rotate(g, deg, origin=(0, 0))
+
+
+def _moire(c, tol) -> BaseGeometry:
+    x, y, rot = c.x, c.y, c.rotation
+    pitch = c.line_thickness + c.gap_w
+    g = _EMPTY
+    for i in range(int(round(c.num_circles))):
+        d = c.d_outer - 2 * i * pitch
+        if d <= 0:
+            break
+        g = g.union(_circle(d, tol).difference(_circle(d - 2 * c.line_thickness, tol)))
+    if c.crosshair_thickness > 0 and c.crosshair_length > 0:
+        g = g.union(_rect(c.crosshair_length, c.crosshair_thickness)).union(
+            _rect(c.crosshair_thickness, c.crosshair_length))
+    g = shapely.affinity.translate(g, x, y)
+    return shapely.affinity.rotate(g, rot, origin=(0, 0))
+
+
+_TRANSFORMS = re.compile(r"%\s*L[MRS][^*%]*\*")
+_WARNING_AT = re.compile(r'^.*?:(\d+) "(?:[^"]*)": (.*)$', re.DOTALL)
+
+
+def _summarise_warnings(messages) -> list[str]:
+    """gerbonara warns once per statement; say each kind once, with its first line and count."""
+    seen: dict[str, list] = {}
+    for m in messages:
+        hit = _WARNING_AT.match(m)
+        line, text = (int(hit[1]), hit[2]) if hit else (0, m)
+        text = text.split(". ")[0].strip().rstrip(".")
+        if text in seen:
+            seen[text][1] += 1
+        else:
+            seen[text] = [line, 1]
+    return [(f"line {line}: " if line else "") + text + (f" ({n} times)" if n > 1 else "")
+            for text, (line, n) in seen.items()]
+
+
+def _read_gerbonara(path: str, text: str, f: _Features) -> str:
+    from gerbonara import graphic_objects as go
+    from gerbonara.rs274x import GerberFile
+    from gerbonara.utils import Inch
+
+    target = GerberFile()
+    parser = _gerbonara_parser_class()(target)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            parser.parse(text, filename=path)
+        except (SyntaxError, ValueError, KeyError, IndexError, TypeError, AttributeError) as e:
+            msg = str(e)
+            m = re.match(r'.*?:\d+ "[^"]*": (.*)', msg, re.DOTALL)
+            raise InputError(f"bad Gerber statement: {m[1] if m else msg}", path,
+                             parser.lineno or None) from None
+    f.warnings.extend(_summarise_warnings(str(w.message) for w in caught
+                                          if "missing mandatory M02" not in str(w.message)))
+    if not parser.eof_found:
+        raise _truncated(path, text)
+    if _TRANSFORMS.search(text):
+        f.warnings.append("LM/LR/LS aperture transformations are not applied by gerbonara 1.5; "
+                          "backend='pygerber' applies them")
+    if re.search(r"%\s*IPNEG", text):
+        f.warnings.append("negative image polarity (IPNEG) is read as polarity-inverted objects, "
+                          "not as a dark background")
+    file_unit = target.unit
+    units = "inch" if file_unit == Inch else "mm"
+    counts = {"draws": 0, "flashes": 0, "regions": 0}
+    tol = f.tol
+
+    def ap_index(ap):
+        return f.aperture(id(ap), ap, lambda: _gerbonara_aperture(ap, tol))
+
+    for obj in target.objects:
+        k = _INCH if obj.unit == Inch else 1.0
+        line = getattr(obj, "_pcbg_line", 0)
+        dark = bool(obj.polarity_dark)
+        if isinstance(obj, go.Line):
+            counts["draws"] += 1
+            f.line(k * obj.x1, k * obj.y1, k * obj.x2, k * obj.y2, ap_index(obj.aperture), dark, line)
+        elif isinstance(obj, go.Arc):
+            counts["draws"] += 1
+            f.arc((k * obj.x1, k * obj.y1), (k * obj.x2, k * obj.y2),
+                  (k * (obj.x1 + obj.cx), k * (obj.y1 + obj.cy)), bool(obj.clockwise),
+                  ap_index(obj.aperture), dark, line)
+        elif isinstance(obj, go.Flash):
+            counts["flashes"] += 1
+            f.flash(k * obj.x, k * obj.y, ap_index(obj.aperture), dark, line)
+        elif isinstance(obj, go.Region):
+            counts["regions"] += 1
+            segs = []
+            for p1, p2, (cw, centre) in obj.iter_segments():
+                a = None if cw is None else (bool(cw), (k * centre[0], k * centre[1]))
+                segs.append(((k * p1[0], k * p1[1]), (k * p2[0], k * p2[1]), a))
+            f.region(segs, dark, line)
+    f.counts = counts
+    return units
+
+
+# --------------------------------------------------------------------------------------------
+# pygerber backend
+
+
+def _pg_num(offset) -> float:
+    return float(offset.value)
+
+
+def _pg_xy(v) -> tuple[float, float]:
+    return float(v.x.value), float(v.y.value)
+
+
+def _pg_dark(transform) -> bool:
+    from pygerber.gerberx3.state_enums import Polarity
+
+    return transform.polarity in (Polarity.Dark, Polarity.DarkRegion)
+
+
+def _pg_aperture(ap, tol) -> _Aperture:
+    from pygerber.gerberx3.parser2.apertures2.circle2 import Circle2
+    from pygerber.gerberx3.parser2.apertures2.macro2 import Macro2
+    from pygerber.gerberx3.parser2.apertures2.obround2 import Obround2
+    from pygerber.gerberx3.parser2.apertures2.polygon2 import Polygon2
+    from pygerber.gerberx3.parser2.apertures2.rectangle2 import Rectangle2
+
+    def hole(a):
+        return _pg_num(a.hole_diameter) if getattr(a, "hole_diameter", None) is not None else None
+
+    if isinstance(ap, Circle2):  # NoCircle2 (regions' pseudo aperture) is a Circle2 of size 0
+        return _Aperture.circle(_pg_num(ap.diameter), hole(ap), tol)
+    if isinstance(ap, Obround2):
+        w, h = _pg_num(ap.x_size), _pg_num(ap.y_size)
+        g = shapely.affinity.rotate(_obround(w, h, tol), float(ap.rotation), origin=(0, 0))
+        return _Aperture.from_shape(_with_hole(g, hole(ap), tol), min(w, h))
+    if isinstance(ap, Rectangle2):
+        w, h = _pg_num(ap.x_size), _pg_num(ap.y_size)
+        return _Aperture.from_shape(_with_hole(_rect(w, h, 0, 0, float(ap.rotation)), hole(ap), tol), min(w, h))
+    if isinstance(ap, Polygon2):
+        d = _pg_num(ap.outer_diameter)
+        g = _regular_polygon(d, ap.number_vertices, float(ap.rotation))
+        return _Aperture.from_shape(_with_hole(g, hole(ap), tol), d)
+    if isinstance(ap, Macro2):
+        sub = _Features("", tol)
+        _pg_commands(ap.command_buffer, sub, 0)
+        shape, _, _ = _build(sub)
+        return _Aperture.from_shape(shape)
+    raise InputError(f"unsupported pygerber aperture {type(ap).__name__}")
+
+
+def _pg_commands(buffer, f: _Features, line: int, counts: dict | None = None, lines=None):
+    """Feed a pygerber command buffer into ``f`` (recursing into step-and-repeat buffers)."""
+    from pygerber.gerberx3.parser2.commands2.arc2 import Arc2, CCArc2
+    from pygerber.gerberx3.parser2.commands2.buffer_command2 import BufferCommand2
+    from pygerber.gerberx3.parser2.commands2.flash2 import Flash2
+    from pygerber.gerberx3.parser2.commands2.line2 import Line2
+    from pygerber.gerberx3.parser2.commands2.region2 import Region2
+
+    counts = counts if counts is not None else {"draws": 0, "flashes": 0, "regions": 0}
+    for n, cmd in enumerate(buffer):
+        ln = lines[n] if lines is not None else line
+        dark = _pg_dark(cmd.transform)
+        if isinstance(cmd, Region2):  # before BufferCommand2: a region is one
+            # one G36/G37 may hold several contours (D02 between them): a jump starts a new one
+            contours: list[list] = []
+            prev = None
+            for c in cmd.command_buffer:
+                p1, p2 = _pg_xy(c.start_point), _pg_xy(c.end_point)
+                if prev is None or p1 != prev:
+                    contours.append([])
+                if isinstance(c, Arc2):
+                    contours[-1].append((p1, p2, (not isinstance(c, CCArc2), _pg_xy(c.center_point))))
+                else:
+                    contours[-1].append((p1, p2, None))
+                prev = p2
+            for segs in contours:
+                counts["regions"] += 1
+                f.region(segs, dark, ln)
+        elif isinstance(cmd, BufferCommand2):
+            _pg_commands(cmd.command_buffer, f, ln, counts)
+        else:
+            ap = cmd.aperture
+            a = f.aperture(id(ap), ap, lambda: _pg_aperture(ap, f.tol))
+            if isinstance(cmd, Flash2):
+                counts["flashes"] += 1
+                f.flash(*_pg_xy(cmd.flash_point), a, dark, ln)
+            elif isinstance(cmd, Arc2):  # CCArc2 is a subclass: counter-clockwise
+                counts["draws"] += 1
+                f.arc(_pg_xy(cmd.start_point), _pg_xy(cmd.end_point), _pg_xy(cmd.center_point),
+                      not isinstance(cmd, CCArc2), a, dark, ln)
+            elif isinstance(cmd, Line2):
+                counts["draws"] += 1
+                x1, y1 = _pg_xy(cmd.start_point)
+                x2, y2 = _pg_xy(cmd.end_point)
+                f.line(x1, y1, x2, y2, a, dark, ln)
+    return counts
+
+
+def _read_pygerber(path: str, text: str, f: _Features) -> str:
+    try:
+        from pygerber.gerberx3.parser2.parser2 import Parser2
+        from pygerber.gerberx3.state_enums import Unit
+        from pygerber.gerberx3.tokenizer.tokenizer import Tokenizer
+    except ImportError as e:  # pragma: no cover - a named dependency
+        raise InputError(f"the pygerber backend is not installed ({e})", path) from None
+
+    parser = None
+    saw_eof = False
+    cmd_lines: list[int] = []
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            ast = Tokenizer().tokenize(text)
+        parser = Parser2()
+        n = 0
+        for token, ctx in parser.parse_iter(ast):
+            cmds = ctx.main_command_buffer.commands
+            if len(cmds) > n:
+                cmd_lines.extend([token.get_token_position().line] * (len(cmds) - n))
+                n = len(cmds)
+        commands = parser.context.main_command_buffer.commands
+        # M02 stops parse_iter from inside (an interrupt), so it is never yielded: look at the
+        # token the parser saw last instead
+        saw_eof = type(parser.context.current_token).__name__ in ("M02EndOfFile", "M00ProgramStop")
+        unit = parser.context.get_draw_units()
+    except InputError:
+        raise
+    except Exception as e:  # pygerber raises pyparsing, pydantic and its own errors alike
+        line = getattr(e, "lineno", None)  # pyparsing's ParseException knows it
+        if line is None and parser is not None:  # else the token the parser choked on
+            try:
+                line = parser.context.current_token.get_token_position().line
+            except Exception:
+                line = None
+        what = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
+        raise InputError(
+            f"pygerber could not parse this file ({type(e).__name__}: {what}); "
+            "the default backend (gerbonara) reads more Gerber dialects", path, line) from None
+    if not saw_eof:
+        raise _truncated(path, text)
+    f.counts = _pg_commands(commands, f, 0, lines=cmd_lines)
+    return "inch" if unit == Unit.Inches else "mm"
+
+
+# --------------------------------------------------------------------------------------------
+# the reader
+
+
+_EOF = re.compile(r"M0?[02]\s*\*")
+
+
+def _truncated(path: str, text: str) -> InputError:
+    last = text.count("\n") + (0 if text.endswith("\n") else 1)
+    return InputError("truncated: no M02 end-of-file statement (the file was cut short?)", path, last)
+
+
+def _tell(progress, fraction: float, message: str) -> None:
+    """Report to a ``progress.Progress`` (its ``set``) or to a plain ``f(fraction, message)``."""
+    if progress is None:
+        return
+    if hasattr(progress, "set"):
+        progress.set(fraction)
+    else:
+        progress(fraction, message)
+
+
+def _read_text(path: str) -> str:
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise InputError("no such file", path) from None
+    except OSError as e:
+        raise InputError(f"cannot read file: {e.strerror}", path) from None
+    if b"\x00" in data[:4096]:
+        raise InputError("not a Gerber file (binary data)", path, 1)
+    return data.decode("utf-8", errors="replace")
+
+
+def read_gerber(path: str, backend: str = "gerbonara", chord_tol_mm: float = 0.002,
+                progress=None) -> Layer:
+    """Read a Gerber file into a Layer (mm): dark area, pad area, draw centrelines with widths.
+
+    ``backend`` is "gerbonara" (default) or "pygerber". ``chord_tol_mm`` is the largest distance
+    of a chord from its arc (arcs of draws and regions, GRBL's segment rule) and of a circle's
+    polygon from the circle. ``progress`` (a ``progress.Progress`` or ``f(fraction, message)``)
+    is told of the stages.
+    Raises InputError (file, line) for missing, garbage, truncated or unparsable files.
+    """
+    path = str(path)
+    if backend not in BACKENDS:
+        raise InputError(f"unknown Gerber backend {backend!r} (choose from {', '.join(BACKENDS)})", path)
+    if not chord_tol_mm > 0:
+        raise InputError(f"chord tolerance must be positive, not {chord_tol_mm}", path)
+    text = _read_text(path)
+    if not looks_like_gerber(text):
+        raise InputError("not a Gerber file: no %FS/%MO/%AD statements or D-codes found", path, 1)
+    if not _EOF.search(text):
+        # checked before parsing so both backends say the same thing about a file cut short
+        raise _truncated(path, text)
+    _tell(progress, 0.0, f"parsing {Path(path).name} with {backend}")
+    f = _Features(path, chord_tol_mm)
+    units = (_read_gerbonara if backend == "gerbonara" else _read_pygerber)(path, text, f)
+    _tell(progress, 0.5, "building geometry")
+    dark, pads, draws = _build(f)
+    warns = list(dict.fromkeys(f.warnings))  # keep order, drop repeats
+    if len(warns) > 20:
+        warns = warns[:20] + [f"... and {len(warns) - 20} more parser warnings"]
+    if f.capped_arcs:
+        warns.append(f"{f.capped_arcs} arcs needed more than {MAX_ARC_SEGMENTS} chords and were "
+                     "capped (chord error above tolerance)")
+    if dark.is_empty and not len(draws):
+        warns.append("empty layer: no dark area and no draws")
+    _tell(progress, 1.0, "done")
+    return Layer(
+        path=path, kind="gerber", role="other", units=units, dark=dark, pads=pads, draws=draws,
+        n_draws=f.counts["draws"], n_flashes=f.counts["flashes"], n_regions=f.counts["regions"],
+        backend=backend, warnings=warns,
+    )

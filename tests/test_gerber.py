@@ -1,0 +1,513 @@
+"""Gerber reader: closed-form areas of tiny inline files, polarity order, draws, errors, and the
+two backends (gerbonara, pygerber) and gerbv cross-checking each other on the real corpus."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import CORPUS, corpus_file
+from pcbgantry.board.gerber import read_gerber
+from pcbgantry.errors import InputError
+
+TOL = 1e-4  # chord tolerance for closed-form checks: polygon area error stays below 1e-3
+REL = 1e-3
+
+HEADER_MM = "%FSLAX46Y46*%\n%MOMM*%\n"
+HEADER_IN = "%FSLAX26Y26*%\n%MOIN*%\n"
+
+
+def c(v: float) -> str:
+    """A coordinate in the 4.6 / 2.6 formats above."""
+    return str(int(round(v * 1e6)))
+
+
+def write(tmp_path, body: str, header: str = HEADER_MM, end: str = "M02*\n", name="t.gbr") -> str:
+    p = tmp_path / name
+    p.write_text(header + body + end)
+    return str(p)
+
+
+def read(path, **kw):
+    kw.setdefault("chord_tol_mm", TOL)
+    return read_gerber(path, **kw)
+
+
+BACKENDS = ["gerbonara", "pygerber"]
+
+
+# ---------------------------------------------------------------------------------- closed forms
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_circle_flash_is_pi_r2(tmp_path, backend):
+    p = write(tmp_path, f"%ADD10C,1.5*%\nD10*\nX{c(3)}Y{c(4)}D03*\n")
+    layer = read(p, backend=backend)
+    assert layer.dark.area == pytest.approx(math.pi * 0.75**2, rel=REL)
+    assert layer.pads.area == pytest.approx(layer.dark.area)
+    assert layer.n_flashes == 1 and layer.n_draws == 0 and len(layer.draws) == 0
+    assert layer.dark.centroid.x == pytest.approx(3) and layer.dark.centroid.y == pytest.approx(4)
+    assert layer.units == "mm" and layer.backend == backend and layer.kind == "gerber"
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_straight_trace_is_wl_plus_round_caps(tmp_path, backend):
+    w, L = 0.3, 10.0
+    p = write(tmp_path, f"%ADD10C,{w}*%\nD10*\nG01*\nX0Y0D02*\nX{c(L * 0.6)}Y{c(L * 0.8)}D01*\n")
+    layer = read(p, backend=backend)
+    assert layer.dark.area == pytest.approx(w * L + math.pi * w**2 / 4, rel=REL)
+    assert layer.pads.is_empty  # a trace is not a pad
+    assert layer.n_draws == 1
+    np.testing.assert_allclose(layer.draws.segments, [[[0, 0], [6, 8]]])
+    np.testing.assert_allclose(layer.draws.widths, [w])
+    assert layer.draws.dark.tolist() == [True]
+    assert layer.draws.lines.tolist() == [7]  # the D01's line in the file
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_inch_file_is_converted_to_mm(tmp_path, backend):
+    p = write(tmp_path, f"%ADD10C,0.1*%\nD10*\nX{c(1)}Y{c(1)}D03*\n", header=HEADER_IN)
+    layer = read(p, backend=backend)
+    assert layer.units == "inch"
+    assert layer.dark.area == pytest.approx(math.pi * (0.05 * 25.4) ** 2, rel=REL)
+    assert layer.dark.centroid.x == pytest.approx(25.4)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_clear_subtracts_then_dark_adds_back_in_file_order(tmp_path, backend):
+    body = (f"%ADD10R,10X10*%\n%ADD11C,2*%\n%ADD12C,1*%\n"
+            f"D10*\nX0Y0D03*\n"
+            f"%LPC*%\nD11*\nX0Y0D03*\n"
+            f"%LPD*%\nD12*\nX0Y0D03*\n"
+            f"X{c(20)}Y0D03*\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    expected = 100 - math.pi * 1**2 + math.pi * 0.5**2 + math.pi * 0.5**2
+    assert layer.dark.area == pytest.approx(expected, rel=REL)
+    assert layer.pads.area == pytest.approx(expected, rel=REL)
+    # a clear before anything dark clears nothing
+    body2 = f"%ADD11C,2*%\n%LPC*%\nD11*\nX0Y0D03*\n%LPD*%\nX{c(5)}Y0D03*\n"
+    assert read(write(tmp_path, body2, name="b.gbr"), backend=backend).dark.area == pytest.approx(math.pi, rel=REL)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_clear_trace_cuts_a_pour(tmp_path, backend):
+    # a 10 x 10 region, then a clear 1 mm trace across it: 100 - 10 (the caps stick out)
+    body = ("G36*\nX0Y0D02*\nG01*\n"
+            f"X{c(10)}Y0D01*\nX{c(10)}Y{c(10)}D01*\nX0Y{c(10)}D01*\nX0Y0D01*\nG37*\n"
+            f"%LPC*%\n%ADD10C,1*%\nD10*\nX0Y{c(5)}D02*\nX{c(10)}Y{c(5)}D01*\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.n_regions == 1
+    assert layer.dark.area == pytest.approx(90.0, rel=REL)
+    assert layer.pads.area == pytest.approx(90.0, rel=REL)  # the pour, as cleared
+    assert layer.draws.dark.tolist() == [False]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("w,h", [(2.0, 1.0), (0.6, 1.8), (1.0, 1.0)])
+def test_rectangle_and_obround_flash_areas(tmp_path, backend, w, h):
+    body = f"%ADD10R,{w}X{h}*%\n%ADD11O,{w}X{h}*%\nD10*\nX0Y0D03*\nD11*\nX{c(10)}Y0D03*\n"
+    layer = read(write(tmp_path, body), backend=backend)
+    s, L = min(w, h), max(w, h)
+    obround = (L - s) * s + math.pi * s**2 / 4
+    assert layer.dark.area == pytest.approx(w * h + obround, rel=REL)
+    left = layer.dark.intersection(shapely.box(-5, -5, 5, 5))
+    assert left.area == pytest.approx(w * h, rel=1e-9)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_polygon_aperture_and_hole(tmp_path, backend):
+    # hexagon on a 2 mm circle; a 2 mm circle with a 1 mm hole (the hole is cut from the flash)
+    body = f"%ADD10P,2X6X15*%\n%ADD11C,2X1*%\nD10*\nX0Y0D03*\nD11*\nX{c(10)}Y0D03*\n"
+    layer = read(write(tmp_path, body), backend=backend)
+    hexagon = 6 / 2 * 1**2 * math.sin(2 * math.pi / 6)
+    ring = math.pi * (1 - 0.25)
+    assert layer.dark.area == pytest.approx(hexagon + ring, rel=REL)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_aperture_macro_primitives(tmp_path, backend):
+    # centre line 2 x 1 rotated 30 deg, minus an exposure-off circle d=0.5 at its centre; and an
+    # outline triangle (0,0) (2,0) (0,2) of area 2, placed at x=10
+    body = ("%AMBOX*21,1,2,1,0,0,30*1,0,0.5,0,0*%\n"
+            "%AMTRI*4,1,3,0,0,2,0,0,2,0,0,0*%\n"
+            f"%ADD10BOX*%\n%ADD11TRI*%\nD10*\nX0Y0D03*\nD11*\nX{c(10)}Y0D03*\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.dark.area == pytest.approx(2 - math.pi * 0.25**2 + 2, rel=REL)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_arc_trace_area_quarter_and_full_circle(tmp_path, backend):
+    R, w = 5.0, 0.4
+    # quarter, counter-clockwise from (R, 0) to (0, R) about the origin (multi-quadrant, signed I/J)
+    body = (f"%ADD10C,{w}*%\nD10*\nG75*\nX{c(R)}Y0D02*\nG03*\nX0Y{c(R)}I{c(-R)}J0D01*\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.dark.area == pytest.approx(math.pi / 2 * R * w + math.pi * w**2 / 4, rel=REL)
+    seg = layer.draws.segments
+    np.testing.assert_array_equal(seg[1:, 0], seg[:-1, 1])  # one stroke: ends shared exactly
+    assert tuple(seg[0, 0]) == (R, 0) and tuple(seg[-1, 1]) == (0, R)
+    assert np.allclose(np.hypot(*seg.reshape(-1, 2).T), R)
+    # full circle: same start and end in G75 mode; clockwise this time
+    body = f"%ADD10C,{w}*%\nD10*\nG75*\nX{c(R)}Y0D02*\nG02*\nX{c(R)}Y0I{c(-R)}J0D01*\n"
+    layer = read(write(tmp_path, body, name="full.gbr"), backend=backend)
+    assert layer.dark.area == pytest.approx(2 * math.pi * R * w, rel=REL)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_single_quadrant_arc_uses_unsigned_offsets(tmp_path, backend):
+    R, w = 3.0, 0.2
+    # G74: I/J are unsigned; the quarter from (0, R) to (R, 0) clockwise has its centre at 0,0
+    body = f"%ADD10C,{w}*%\nD10*\nG74*\nX0Y{c(R)}D02*\nG02*\nX{c(R)}Y0I0J{c(R)}D01*\n"
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.dark.area == pytest.approx(math.pi / 2 * R * w + math.pi * w**2 / 4, rel=REL)
+    assert np.allclose(np.hypot(*layer.draws.segments.reshape(-1, 2).T), R)
+
+
+def test_arc_chords_follow_grbl_rule(tmp_path):
+    R, tol = 10.0, 0.002
+    body = f"%ADD10C,0.2*%\nD10*\nG75*\nX{c(R)}Y0D02*\nG03*\nX0Y{c(R)}I{c(-R)}J0D01*\n"
+    layer = read_gerber(write(tmp_path, body), chord_tol_mm=tol)
+    theta = math.pi / 2
+    assert len(layer.draws) == math.floor(theta * R / 2 / math.sqrt(tol * (2 * R - tol)))
+    # and no chord's midpoint is farther than about tol from the arc
+    mid = layer.draws.segments.mean(axis=1)
+    assert (R - np.hypot(mid[:, 0], mid[:, 1])).max() <= 1.1 * tol
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_region_with_arc_edge(tmp_path, backend):
+    # a half disc of radius 2: straight edge (-2,0)->(2,0), then an arc back over the top
+    body = ("G75*\nG36*\n"
+            f"X{c(-2)}Y0D02*\nG01*\nX{c(2)}Y0D01*\nG03*\nX{c(-2)}Y0I{c(-2)}J0D01*\nG37*\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.dark.area == pytest.approx(math.pi * 4 / 2, rel=REL)
+    assert layer.n_regions == 1 and len(layer.draws) == 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_step_and_repeat_repeats_every_object(tmp_path, backend):
+    # 3 x 2 copies of: a flash d=1 (the block's first object) and a 1 x 1 region
+    body = (f"%ADD10C,1*%\n%SRX3Y2I5.0J4.0*%\nD10*\nX0Y0D03*\n"
+            f"G36*\nX{c(1)}Y{c(1)}D02*\nG01*\nX{c(2)}Y{c(1)}D01*\nX{c(2)}Y{c(2)}D01*\n"
+            f"X{c(1)}Y{c(2)}D01*\nX{c(1)}Y{c(1)}D01*\nG37*\n%SR*%\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.dark.area == pytest.approx(6 * (math.pi / 4 + 1), rel=REL)
+    x0, y0, x1, y1 = layer.dark.bounds
+    assert (x0, y0) == pytest.approx((-0.5, -0.5)) and (x1, y1) == pytest.approx((12, 6))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_region_with_two_contours(tmp_path, backend):
+    # one G36/G37 with a D02 between two squares: two contours, not one joined outline
+    sq = lambda x0: (f"X{c(x0)}Y0D02*\nX{c(x0 + 2)}Y0D01*\nX{c(x0 + 2)}Y{c(2)}D01*\n"
+                     f"X{c(x0)}Y{c(2)}D01*\nX{c(x0)}Y0D01*\n")
+    layer = read(write(tmp_path, "G01*\nG36*\n" + sq(0) + sq(5) + "G37*\n"), backend=backend)
+    assert layer.dark.area == pytest.approx(8.0, rel=1e-9)
+    assert layer.n_regions == 2
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_unclosed_and_degenerate_contours(tmp_path, backend):
+    # a contour that never returns to its start is closed by the reader (triangle of area 0.5);
+    # a contour that goes out and back encloses nothing
+    body = ("G01*\nG36*\nX0Y0D02*\nX1000000Y0D01*\nX0Y0D01*\nG37*\n"
+            "G36*\nX0Y0D02*\nX1000000Y0D01*\nX1000000Y1000000D01*\nG37*\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.dark.area == pytest.approx(0.5, rel=1e-12)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.integers(-20, 20), st.integers(-20, 20), st.integers(1, 12), st.booleans()),
+                min_size=1, max_size=12))
+def test_random_flashes_follow_file_order(tmp_path, flashes):
+    """Random dark and clear circles: the area equals a plain shapely replay of the same
+    sequence (union for dark, difference for clear), an independent reference."""
+    import shapely
+
+    body, ref, last = [], shapely.Polygon(), None
+    for i, (x, y, d, dark) in enumerate(flashes):
+        body.append(f"%ADD{10 + i}C,{d / 4}*%\n")
+    for i, (x, y, d, dark) in enumerate(flashes):
+        if dark != last:
+            body.append("%LPD*%\n" if dark else "%LPC*%\n")
+            last = dark
+        body.append(f"D{10 + i}*\nX{c(x / 4)}Y{c(y / 4)}D03*\n")
+        disc = shapely.Point(x / 4, y / 4).buffer(d / 8, quad_segs=256)
+        ref = ref.union(disc) if dark else ref.difference(disc)
+    layer = read(write(tmp_path, "".join(body)))
+    assert layer.dark.area == pytest.approx(ref.area, rel=2e-3, abs=1e-9)
+    assert layer.dark.symmetric_difference(ref).area <= 2e-3 * max(ref.area, 1e-9) + 1e-9
+    assert layer.pads.symmetric_difference(layer.dark).area <= 1e-9 + 1e-9 * ref.area
+
+
+def test_many_polarity_switches_stay_exact_and_fast(tmp_path):
+    # a 20 x 20 pour, then 300 times: clear a d=0.5 hole, put a d=0.25 dot back in it (600
+    # polarity runs; a whole-board overlay per run would be quadratic)
+    body = ["%ADD10R,20X20*%\n%ADD11C,0.5*%\n%ADD12C,0.25*%\nD10*\nX0Y0D03*\n"]
+    for i in range(20):
+        for j in range(15):
+            x, y = c(-9.5 + i), c(-7 + j)
+            body.append(f"%LPC*%\nD11*\nX{x}Y{y}D03*\n%LPD*%\nD12*\nX{x}Y{y}D03*\n")
+    t = time.process_time()
+    layer = read(write(tmp_path, "".join(body)))
+    assert time.process_time() - t < 20
+    expected = 400 - 300 * math.pi * 0.25**2 + 300 * math.pi * 0.125**2
+    assert layer.dark.area == pytest.approx(expected, rel=REL)
+    assert layer.dark.is_valid and layer.pads.area == pytest.approx(expected, rel=REL)
+    assert len(layer.dark.geoms) == 301  # the holed pour and the 300 dots, tiles merged back
+
+
+def test_combined_g_code_block_is_not_dropped(tmp_path):
+    # gerbonara 1.5 alone ignores `G75G03...D01` with a warning; the reader splits the block
+    R, w = 2.0, 0.2
+    body = f"%ADD10C,{w}*%\nD10*\nX{c(R)}Y0D02*\nG75G03X0Y{c(R)}I{c(-R)}J0D01*\n"
+    layer = read(write(tmp_path, body))
+    assert layer.n_draws == 1
+    assert layer.dark.area == pytest.approx(math.pi / 2 * R * w + math.pi * w**2 / 4, rel=REL)
+
+
+def test_draw_widths_strokes_and_lines(tmp_path):
+    body = ("%ADD10C,0.25*%\n%ADD11R,0.4X1.0*%\nD10*\nG01*\nX0Y0D02*\n"
+            f"X{c(1)}Y0D01*\nX{c(1)}Y{c(1)}D01*\nD11*\nX{c(3)}Y{c(1)}D01*\n")
+    layer = read(write(tmp_path, body))
+    d = layer.draws
+    np.testing.assert_allclose(d.widths, [0.25, 0.25, 0.4])
+    np.testing.assert_array_equal(d.segments[1:, 0], d.segments[:-1, 1])
+    assert d.lines.tolist() == [8, 9, 11]
+    # rectangle stroke 0.4 x 1.0 swept 2 mm along x: 2 x 1.0 plus the rectangle itself
+    rect_part = layer.dark.intersection(shapely.box(1.3, -5, 10, 5))
+    assert rect_part.area == pytest.approx((3 + 0.2 - 1.3) * 1.0, rel=1e-6)
+
+
+def test_thermal_macro_is_a_slotted_ring(tmp_path):
+    # thermal: centre 0,0, outer 0.8, inner 0.55, gap 0.125, rotated 45 deg (6 modifiers, spec)
+    body = "%AMTH*7,0,0,0.800,0.550,0.125,45*%\n%ADD10TH*%\nD10*\nX0Y0D03*\n"
+    layer = read(write(tmp_path, body))
+    ring = math.pi * (0.4**2 - 0.275**2)
+    assert 0.7 * ring < layer.dark.area < ring
+    # four pieces, and nothing along the rotated gaps' axes (45 deg)
+    assert len(layer.dark.geoms) == 4
+    assert not layer.dark.intersects(shapely.Point(0.24, 0.24))
+    assert layer.dark.intersects(shapely.Point(0.33, 0.0))
+
+
+def test_empty_layer_warns(tmp_path):
+    layer = read(write(tmp_path, "%ADD10C,0.1*%\nD10*\n"))
+    assert layer.is_empty and any("empty" in w for w in layer.warnings)
+
+
+# ------------------------------------------------------------------------------------- errors
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InputError, match="no such file") as e:
+        read_gerber(str(tmp_path / "nope.gbr"))
+    assert e.value.path.endswith("nope.gbr")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_garbage_is_not_a_gerber_file(tmp_path, backend):
+    p = tmp_path / "junk.gbr"
+    p.write_text("Hello, this is a shopping list.\nEggs\nMilk\n")
+    with pytest.raises(InputError, match="not a Gerber file") as e:
+        read_gerber(str(p), backend=backend)
+    assert e.value.path == str(p) and str(p) in str(e.value)
+    p.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + bytes(200))
+    with pytest.raises(InputError, match="not a Gerber file"):
+        read_gerber(str(p), backend=backend)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_file_cut_midway_is_truncated(tmp_path, backend):
+    body = "%ADD10C,0.2*%\nD10*\nX0Y0D02*\n" + "".join(f"X{c(i)}Y0D01*\n" for i in range(1, 40))
+    p = write(tmp_path, body[: len(body) // 2], end="")
+    with pytest.raises(InputError, match="truncated") as e:
+        read_gerber(p, backend=backend)
+    assert e.value.path == p and 1 <= e.value.line <= Path(p).read_text().count("\n") + 1
+
+
+def test_truncated_error_has_path_and_line(tmp_path):
+    p = write(tmp_path, "%ADD10C,0.2*%\nD10*\nX0Y0D03*\n", end="")
+    with pytest.raises(InputError) as e:
+        read_gerber(p)
+    assert e.value.line == 5 and str(e.value).startswith(f"{p}:5: truncated")
+
+
+def test_bad_statement_reports_its_line(tmp_path):
+    p = write(tmp_path, "%ADD10C,0.2*%\nD10*\nX0Y0D03*\nD99*\nX1Y1D03*\n")
+    with pytest.raises(InputError, match="aperture") as e:
+        read_gerber(p)
+    assert e.value.line == 6
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_huge_coordinates_are_an_error_not_a_memory_blowup(tmp_path, backend):
+    fmt = "%FSLAX66Y66*%\n%MOMM*%\n"
+    p = write(tmp_path, "%ADD10C,0.2*%\nD10*\nX0Y0D02*\nX1000000000000000000Y0D01*\n", header=fmt)
+    # pygerber itself refuses some of these before our range check sees them
+    match = "beyond any board" if backend == "gerbonara" else "beyond any board|pygerber could not"
+    with pytest.raises(InputError, match=match) as e:
+        read_gerber(p, backend=backend)
+    assert e.value.line == 6
+    # an arc whose centre is 1e9 mm away
+    p = write(tmp_path, "%ADD10C,0.2*%\nD10*\nG75*\nX0Y0D02*\nG03*\nX1000000Y0I500000000000000J0D01*\n",
+              header=fmt, name="arc.gbr")
+    with pytest.raises(InputError, match=match):
+        read_gerber(p, backend=backend)
+
+
+def test_big_arc_segments_are_capped(tmp_path):
+    # a full circle of radius 90 m-ish stays within the coordinate limit but would need ~15k chords
+    R = 90_000.0
+    body = f"%ADD10C,0.2*%\nD10*\nG75*\nX{c(R)}Y0D02*\nG03*\nX{c(R)}Y0I{c(-R)}J0D01*\n"
+    t = time.perf_counter()
+    layer = read_gerber(write(tmp_path, body, header="%FSLAX56Y56*%\n%MOMM*%\n"))
+    assert time.perf_counter() - t < 10
+    assert len(layer.draws) == 10_000
+    assert any("capped" in w for w in layer.warnings)
+
+
+def test_unknown_backend(tmp_path):
+    with pytest.raises(InputError, match="backend"):
+        read_gerber(write(tmp_path, "%ADD10C,1*%\nD10*\nX0Y0D03*\n"), backend="gerbv")
+
+
+def test_pygerber_failure_says_so_and_suggests_gerbonara(tmp_path):
+    # several statements in one extended block: valid for gerbonara, not for pygerber 2.4.3
+    p = write(tmp_path, "%ADD10C,1*%\nD10*\nX0Y0D03*\n", header="%FSLAX46Y46*MOMM*%\n")
+    assert read_gerber(p).dark.area == pytest.approx(math.pi / 4, rel=1e-2)
+    with pytest.raises(InputError, match="pygerber could not parse") as e:
+        read_gerber(p, backend="pygerber")
+    assert "gerbonara" in str(e.value) and e.value.path == p
+
+
+# ------------------------------------------------------------------------------ real files
+
+CORPUS_GERBERS = [
+    "allegro/l1_primary.art", "allegro/l4_secondary.art",
+    "arduino-shield/arduino-shield-B_Cu.gbr", "arduino-shield/arduino-shield-Edge_Cuts.gbr",
+    "arduino-shield/arduino-shield-F_Cu.gbr",
+    "diptrace/mainboard_BoardOutline.gbr", "diptrace/mainboard_Bottom.gbr", "diptrace/mainboard_Top.gbr",
+    "eagle-newer/copper_bottom.gbr", "eagle-newer/copper_top.gbr", "eagle-newer/profile.gbr",
+    "fritzing/combined.GKO", "fritzing/combined.gbl", "fritzing/combined.gtl",
+    "geda/controller.bottom.gbr", "geda/controller.top.gbr",
+    "kicad-older/chibi_2024-B.Cu.gbr", "kicad-older/chibi_2024-Edge.Cuts.gbr", "kicad-older/chibi_2024-F.Cu.gbr",
+    "kroneum/kroneum-Edge.Cuts.gbr", "kroneum/kroneum-F.Cu.gbr",
+    "pcb-rnd/power-art.gbl", "pcb-rnd/power-art.gko", "pcb-rnd/power-art.gtl",
+    "pcb2gcode-D1MiniGSR/D1MiniGSR-B_Cu.gbr", "pcb2gcode-D1MiniGSR/D1MiniGSR-Edge_Cuts.gbr",
+    "pcb2gcode-D1MiniGSR/D1MiniGSR-F_Cu.gbr",
+    "pcb2gcode-multivibrator/multivibrator-B.Cu.gbr", "pcb2gcode-multivibrator/multivibrator-Edge.Cuts.gbr",
+]
+
+
+def _pygerber_examples() -> list[Path]:
+    import pygerber
+
+    d = Path(pygerber.__file__).parent / "examples"
+    return sorted(p for p in d.iterdir() if p.suffix in (".gbr", ".grb"))
+
+
+@pytest.mark.parametrize("rel", CORPUS_GERBERS)
+def test_gerbonara_reads_every_corpus_gerber(rel):
+    layer = read_gerber(str(corpus_file(rel)))
+    assert layer.kind == "gerber" and layer.units in ("mm", "inch")
+    copper = "Edge" not in rel and "Outline" not in rel and "profile" not in rel and rel[-3:].lower() not in ("gko",)
+    if copper:
+        assert layer.dark.area > 10 and layer.dark.is_valid
+        assert layer.pads.difference(layer.dark).area < 1e-6 * layer.dark.area  # pads within dark
+    if len(layer.draws):
+        assert np.isfinite(layer.draws.segments).all() and (layer.draws.widths >= 0).all()
+        assert (layer.draws.lines > 0).all()
+
+
+def test_corpus_has_all_eleven_folders():
+    if not CORPUS.exists():
+        pytest.skip("corpus absent")
+    folders = {rel.split("/")[0] for rel in CORPUS_GERBERS}
+    assert len(folders) == 11
+
+
+@pytest.mark.slow
+def test_backends_agree_on_dark_area():
+    """Every corpus Gerber and pygerber example both backends parse: dark areas within 0.5 %."""
+    files = [CORPUS / rel for rel in CORPUS_GERBERS if (CORPUS / rel).exists()] + _pygerber_examples()
+    compared, refused, rows = 0, [], []
+    for p in files:
+        try:
+            a = read_gerber(str(p), backend="gerbonara")
+        except InputError as e:  # only pygerber's own examples may be beyond gerbonara
+            assert "site-packages" in str(p), e
+            refused.append(f"gerbonara: {p.name}")
+            continue
+        try:
+            b = read_gerber(str(p), backend="pygerber")
+        except InputError as e:
+            assert "pygerber could not parse" in str(e)
+            refused.append(f"pygerber: {p.name}")
+            continue
+        compared += 1
+        ref = max(a.dark.area, b.dark.area)
+        rel = abs(a.dark.area - b.dark.area) / ref if ref > 0 else 0.0
+        rows.append(f"{p.name}: {a.dark.area:.3f} {b.dark.area:.3f} {rel:.2e}")
+        assert rel <= 5e-3, rows[-1]
+        if ref > 0:  # same place too, not only the same amount
+            assert a.dark.symmetric_difference(b.dark).area <= 1e-2 * ref, rows[-1]
+        assert len(a.draws) == len(b.draws) and a.n_flashes == b.n_flashes
+    print("\n".join(rows + refused))
+    assert compared >= 10
+
+
+# copper layers from ten CAD tools (gerbv draws zero-width outline strokes as hairlines, so
+# outlines are left out)
+GERBV_FILES = ["kicad-older/chibi_2024-B.Cu.gbr", "pcb2gcode-multivibrator/multivibrator-B.Cu.gbr",
+               "pcb2gcode-D1MiniGSR/D1MiniGSR-F_Cu.gbr", "eagle-newer/copper_bottom.gbr",
+               "pcb-rnd/power-art.gtl", "kroneum/kroneum-F.Cu.gbr", "allegro/l1_primary.art",
+               "fritzing/combined.gtl", "geda/controller.bottom.gbr", "diptrace/mainboard_Bottom.gbr"]
+
+
+def gerbv_dark_area(path: Path, out: Path, bounds) -> float:
+    """Dark area by gerbv's renderer, white on black: sum(pixel) * (25.4/dpi)^2 mm^2.
+
+    The resolution grows for small boards (1000 to 4000 dpi, about 30 Mpixel): at 1000 dpi the
+    anti-aliased edges of a 85 mm^2 board already cost gerbv 0.8 percent of its area.
+    """
+    import matplotlib.image
+
+    w_in, h_in = (bounds[2] - bounds[0]) / 25.4, (bounds[3] - bounds[1]) / 25.4
+    dpi = int(min(4000, max(1000, math.sqrt(30e6 / max(w_in * h_in, 1e-6)))))
+    subprocess.run(["gerbv", "-x", "png", "-D", str(dpi), "-a", "-b", "#000000", "-f", "#FFFFFFFF",
+                    "-B", "0", "-o", str(out), str(path)], check=True, capture_output=True, timeout=600)
+    img = matplotlib.image.imread(str(out))
+    return float(img[..., 0].astype(np.float64).sum()) * (25.4 / dpi) ** 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rel", GERBV_FILES)
+def test_dark_area_agrees_with_gerbv(rel, tmp_path):
+    """gerbv (libgerbv, what pcb2gcode reads Gerbers with) is the field's reference renderer."""
+    if shutil.which("gerbv") is None:
+        pytest.skip("gerbv is not installed (Debian package gerbv)")
+    p = corpus_file(rel)
+    layer = read_gerber(str(p))
+    theirs = gerbv_dark_area(p, tmp_path / "out.png", layer.dark.bounds)
+    assert layer.dark.area == pytest.approx(theirs, rel=2e-3)  # measured: within 0.1 percent
+
+
+@pytest.mark.slow
+def test_chibi_front_copper_reads_fast():
+    p = corpus_file("kicad-older/chibi_2024-F.Cu.gbr")
+    read_gerber(str(p))  # imports warm
+    # CPU time of this process, so other jobs on a shared machine do not count
+    t = time.process_time()
+    layer = read_gerber(str(p))
+    dt = time.process_time() - t
+    assert layer.n_draws + layer.n_flashes + layer.n_regions == 7373
+    assert dt < 1.5  # about 0.6 s
