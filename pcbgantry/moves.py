@@ -310,7 +310,11 @@ def check_travel(moves: Moves, machine: Machine) -> None:
     bad = ((pts < lo - eps) | (pts > hi + eps) | ~np.isfinite(pts)).any(axis=(1, 2))
     if not bad.any():
         return
-    i = int(np.argmax(bad))
+    # Name a move of the user's file: the way from home to a program's first point is ours, and
+    # when it leaves the travel so does the first move of the file.
+    cand = np.flatnonzero(bad)
+    own = [k for k in cand[:3] if moves.source_of(int(k)) != "home"]
+    i = int(own[0]) if own else int(cand[0])
     p = moves.end[i] if ((moves.end[i] < lo - eps) | (moves.end[i] > hi + eps)).any() else moves.start[i]
     axis = int(np.argmax((p < lo - eps) | (p > hi + eps) | ~np.isfinite(p)))
     a = machine.axes[axis]

@@ -1,14 +1,17 @@
 """Benchmark the dynamics: inverse-dynamics samples/s (three axes, with motors) and direct
 simulation speed against real time at a 1 kHz control rate (three axes, servo and stepper).
 
-    python tools/bench_dynamics.py [--samples 2000000] [--seconds 2.0]
+    python tools/bench_dynamics.py [--samples 2000000] [--seconds 2.0] [--repeats 5]
 
-Prints figures; the machine may be shared, so the best of a few repeats is reported.
+The machine may be shared: each figure is the best of a few repeats, by wall-clock time and by
+this process's CPU time (time.process_time; with a multi-threaded BLAS the CPU figure adds up
+the threads, so it can be below the wall figure).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -22,6 +25,22 @@ def quintic(T, D, t):
     s = np.clip(t / T, 0.0, 1.0)
     return (D * (10 * s**3 - 15 * s**4 + 6 * s**5), D / T * (30 * s**2 - 60 * s**3 + 30 * s**4),
             D / T**2 * (60 * s - 180 * s**2 + 120 * s**3), D / T**3 * (60 - 360 * s + 360 * s**2))
+
+
+def best_of(fn, repeats: int):
+    """(best wall s, best CPU s, last result) of ``repeats`` calls."""
+    wall = cpu = float("inf")
+    res = None
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = fn()
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu, res
+
+
+def rate(work: float, wall: float, cpu: float, unit: str) -> str:
+    return f"{work / wall:.3g} {unit} wall, {work / max(cpu, 1e-9):.3g} {unit} CPU"
 
 
 def main() -> None:
@@ -39,42 +58,35 @@ def main() -> None:
     qd, qdd, qddd = (rng.standard_normal((n, 3)) for _ in range(3))
     dyn.inverse_dynamics(m, t[:16], qd[:16], qdd[:16], qddd[:16])  # build and cache the models
     for motors, label in ((True, "with motors (F, tau, i, V, omega, 3 powers)"), (False, "mechanical only (F, F q')")):
-        best = 0.0
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            dyn.inverse_dynamics(m, t, qd, qdd, qddd, motors=motors)
-            best = max(best, n / (time.perf_counter() - t0))
-        print(f"inverse dynamics, three axes, {label}: {best:.3g} samples/s")
-    t0 = time.perf_counter()
-    dyn.inverse_dynamics(m, t, qd, qdd, qddd).summary()
-    print(f"  summary() of {n} samples: {time.perf_counter() - t0:.3f} s")
+        wall, cpu, _ = best_of(lambda: dyn.inverse_dynamics(m, t, qd, qdd, qddd, motors=motors), args.repeats)
+        print(f"inverse dynamics, three axes, {label}: {rate(n, wall, cpu, 'samples/s')}")
+    L = dyn.inverse_dynamics(m, t, qd, qdd, qddd)
+    wall, cpu, _ = best_of(L.summary, 1)
+    print(f"  summary() of {n} samples: {wall:.3f} s wall, {cpu:.3f} s CPU")
 
     dt = 1e-3
     tt = np.arange(0.0, args.seconds + dt / 2, dt)
     q = np.stack([quintic(args.seconds / 2, d, tt)[0] for d in (0.03, 0.03, 0.004)], axis=1)
-    for model in ("servo", "stepper"):
-        mm = m
-        if model == "servo":
-            import dataclasses
-            mm = dataclasses.replace(m, axes=tuple(dataclasses.replace(a, motor=dataclasses.replace(a.motor, kind="servo"))
-                                                   for a in m.axes))
+    servo = dataclasses.replace(m, axes=tuple(dataclasses.replace(a, motor=dataclasses.replace(a.motor, kind="servo"))
+                                              for a in m.axes))
+    for model, mm in (("servo", servo), ("stepper", m)):
         dyn.simulate(mm, tt[:10], q[:10], model)
-        best = 0.0
-        for _ in range(max(1, args.repeats // 2)):
-            t0 = time.perf_counter()
-            r = dyn.simulate(mm, tt, q, model)
-            best = max(best, tt[-1] / (time.perf_counter() - t0))
+        wall, cpu, r = best_of(lambda: dyn.simulate(mm, tt, q, model), max(1, args.repeats // 2))
         err = np.abs(r.q - q).max(axis=0) * 1e3
-        print(f"direct simulation, three axes, {model}, 1 kHz: {best:.3g} x real time "
-              f"(max tracking error X/Y/Z {err[0]:.4f}/{err[1]:.4f}/{err[2]:.4f} mm, lost steps {int(np.abs(r.lost_steps).max())})")
-    sim = dyn.AxisSimulator(m, 0, "stepper", dt)
-    best = 0.0
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for x in q[:1000, 0]:
-            sim.step(float(x))
-        best = max(best, 1.0 / (time.perf_counter() - t0))
-    print(f"AxisSimulator.step (one stepper axis, 1 kHz): {best:.3g} x real time")
+        print(f"direct simulation, three axes, {model}, 1 kHz: {rate(tt[-1], wall, cpu, 'x real time')} "
+              f"(max tracking error X/Y/Z {err[0]:.4f}/{err[1]:.4f}/{err[2]:.4f} mm, "
+              f"lost steps {int(np.abs(r.lost_steps).max())})")
+    for model, mm in (("stepper", m), ("servo", servo)):
+        sim = dyn.AxisSimulator(mm, 0, model, dt)
+        steps = min(len(q), 2000)
+
+        def run():
+            sim.reset(0.0)
+            for x in q[:steps, 0].tolist():
+                sim.step(x)
+
+        wall, cpu, _ = best_of(run, 3)
+        print(f"AxisSimulator.step (one {model} axis, 1 kHz): {rate(steps * dt, wall, cpu, 'x real time')}")
 
 
 if __name__ == "__main__":

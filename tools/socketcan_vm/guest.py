@@ -68,9 +68,22 @@ def start_candump(log: str, ifaces: list[str], timeout: float = 30.0) -> subproc
     return proc
 
 
-def stop_candump(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGINT candump (it closes its log cleanly) and wait for it."""
-    time.sleep(0.2)  # let the last frames reach it
+def stop_candump(proc: subprocess.Popen, timeout: float = 10.0, log: str | None = None) -> int:
+    """SIGINT candump (it closes its log cleanly) once it has caught up, and wait for it.
+
+    Under emulation on a loaded host candump can lag its socket by a second or more, so a fixed
+    pause lost the last frames: wait until its log has not grown for 0.5 s (at most 30 s)."""
+    if log is not None and os.path.exists(log):
+        last, still_since, t_end = -1, time.monotonic(), time.monotonic() + 30.0
+        while time.monotonic() < t_end:
+            size = os.path.getsize(log)
+            if size != last:
+                last, still_since = size, time.monotonic()
+            elif time.monotonic() - still_since >= 0.5:
+                break
+            time.sleep(0.05)
+    else:
+        time.sleep(0.2)
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -111,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rc = subprocess.call(cmd)
     finally:
-        drc = stop_candump(dump)
+        drc = stop_candump(dump, log=args.log)
     if drc not in (0, -signal.SIGINT):
         print(f"guest.py: candump exited with {drc}", file=sys.stderr)
     return rc
