@@ -93,6 +93,10 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
                    help="where the board goes: its lower-left corner at the travel minimum plus the "
                         "machine's margin (default), its centre at the travel centre, or file coordinates")
     g.add_argument("--offset", type=_offset, metavar="X,Y", help="shift in mm added after --origin")
+    g.add_argument("--coverage", choices=["estimate", "exact", "off"], default="estimate",
+                   help="how print mode measures the copper its strokes cover and the spill outside it: "
+                        "estimate (raster, fast, about 0.1 percent off), exact (shapely union, slow on "
+                        "big boards), off")
     m = g.add_mutually_exclusive_group()
     m.add_argument("--mirror", dest="mirror", action="store_true", default=None,
                    help="mirror every layer in X (default: only bottom layers)")
@@ -321,7 +325,7 @@ def cmd_plan(args) -> int:
     opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
                        profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
                        junction_deviation_mm=args.junction_deviation, sample_rate_hz=args.sample_rate,
-                       limit_by_motors=args.limit_by_motors)
+                       limit_by_motors=args.limit_by_motors, coverage=args.coverage)
     progress = _progress(args)
     job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress)
     files = render_outputs(job, csv_trajectory=args.csv)
@@ -381,7 +385,8 @@ def cmd_report(args) -> int:
     m = machine_mod.load(args.machine)
     opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
                        profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
-                       junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors)
+                       junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors,
+                       coverage=args.coverage)
     if not 0 < args.margin <= 1:
         raise InputError(f"--margin {args.margin}: must be in (0, 1]")
     progress = _progress(args)
@@ -469,7 +474,8 @@ def cmd_stream(args) -> int:
     else:
         opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
                            profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
-                           junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors)
+                           junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors,
+                           coverage="off")
         job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
                        progress=_progress(args))
     source = source_for_job(job, args.period)

@@ -22,7 +22,7 @@ from .progress import Progress, null_progress
 
 PLAN_FORMAT = "pcbgantry-plan/1"
 MODES = ("print", "isolate")
-ORDER_BUDGET_S = 0.3
+ORDER_BUDGET_S = 0.1
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
@@ -39,6 +39,7 @@ class PlanOptions:
     junction_deviation_mm: float | None = None
     sample_rate_hz: float | None = None
     limit_by_motors: bool = False
+    coverage: str = "estimate"  # print coverage/spill: estimate (raster), exact (shapely union), off
 
 
 @dataclass
@@ -87,12 +88,15 @@ def _op_for(layer: Layer, mode: str) -> str:
     return mode
 
 
-def _toolpaths(layer: Layer, op: str, machine: Machine):
+COVERAGE_MODES = {"estimate": "raster", "exact": "exact", "off": False}
+
+
+def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimate"):
     from .toolpath import drill_paths, isolation_paths, outline_paths, print_paths
 
     t = machine.tool
     if op == "print":
-        return print_paths(layer, t.pen_width_mm)
+        return print_paths(layer, t.pen_width_mm, coverage=COVERAGE_MODES[coverage])
     if op == "isolate":
         return isolation_paths(layer, t.isolation_tool_diameter_mm, t.isolation_passes, t.isolation_overlap)
     if op == "drill":
@@ -110,6 +114,8 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
     warnings: list[str] = []
     if options.mode not in MODES:
         raise InputError(f"unknown mode '{options.mode}' (choose {' or '.join(MODES)})")
+    if options.coverage not in COVERAGE_MODES:
+        raise InputError(f"unknown coverage mode '{options.coverage}' (choose {', '.join(COVERAGE_MODES)})")
     layers = [v for v in inputs if isinstance(v, Layer)]
     programs = [v for v in inputs if not isinstance(v, Layer)]
     for l in layers:
@@ -145,7 +151,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         pl = placement_for(layer.role)
         t0 = time.perf_counter()
         progress.stage(f"toolpaths {op}")
-        tp = _toolpaths(layer, op, machine)
+        tp = _toolpaths(layer, op, machine, options.coverage)
         t1 = time.perf_counter()
         placed = [replace(p, coords=pl.apply(p.coords)) for p in tp.paths]
         progress.stage(f"ordering {len(placed)} paths")

@@ -72,6 +72,7 @@ def run_case(files: list[str], outdir: str) -> dict:
         "cycle_time_s": job.plan.cycle_time,
         "coverage": cov[0].get("coverage") if cov else None,
         "travel": [l.travel for l in job.layers],
+        "toolpath_timing": [l.stats.get("timing") for l in job.layers if l.stats.get("timing")],
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
 
@@ -113,7 +114,10 @@ def main() -> None:
                 print(f"   coverage {res['coverage']:.4f}")
             for t in res["travel"]:
                 if t:
-                    print(f"   travel {t.get('travel_before_mm', 0):.0f} mm -> {t.get('travel_after_mm', 0):.0f} mm")
+                    print(f"   travel {t.get('travel_before_mm', 0):.0f} mm -> {t.get('travel_after_mm', 0):.0f} mm"
+                          f" (order CPU {t.get('cpu_s', 0):.2f} s, 2-opt rounds {t.get('two_opt_rounds', 0)})")
+            for t in res["toolpath_timing"]:
+                print("   toolpath parts (wall s): " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()))
 
 
 if __name__ == "__main__":

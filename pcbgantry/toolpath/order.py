@@ -16,18 +16,30 @@ improves or the time budget is spent.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
-
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .paths import Path
 
 
+class _Flat:
+    """All paths' coordinates in one array: path i is xy[off[i]:off[i] + n[i]]; ``m`` counts a
+    closed loop's distinct vertices (without a repeated closing one)."""
+
+    def __init__(self, paths: list[Path]):
+        self.n = np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths))
+        self.off = np.r_[0, np.cumsum(self.n)[:-1]].astype(np.int64)
+        self.xy = (np.concatenate([np.asarray(p.coords, dtype=float).reshape(-1, 2) for p in paths])
+                   if paths else np.zeros((0, 2)))
+        self.loop = np.fromiter((p.closed for p in paths), dtype=bool, count=len(paths)) & (self.n > 2)
+        self.entry = self.xy[self.off]
+        self.exit = self.xy[self.off + self.n - 1]
+        self.m = self.n - (self.loop & np.all(self.entry == self.exit, axis=1))
+
+
 def _ends(paths: list[Path]) -> tuple[np.ndarray, np.ndarray]:
-    entry = np.array([p.coords[0] for p in paths], dtype=float).reshape(-1, 2)
-    exit_ = np.array([p.coords[-1] for p in paths], dtype=float).reshape(-1, 2)
-    return entry, exit_
+    f = _Flat(paths)
+    return f.entry, f.exit
 
 
 def travel_mm(paths: list[Path], start_xy=(0.0, 0.0)) -> float:
@@ -39,43 +51,50 @@ def travel_mm(paths: list[Path], start_xy=(0.0, 0.0)) -> float:
     return float(np.hypot(*(entry - frm).T).sum())
 
 
-LOOP_SAMPLES = 8  # entry candidates per closed loop for the greedy pass (all vertices later)
+LOOP_SAMPLES = 8  # at most this many entry candidates per closed loop for the greedy pass
+# ... and about one per LOOP_SAMPLE_MM of its perimeter (a small loop, e.g. a pad ring, gets one:
+# entering it anywhere costs at most its size, and every loop's entry vertex is re-picked after
+# 2-opt among all its vertices)
+LOOP_SAMPLE_MM = 2.0
 
 
-def _entry_points(paths: list[Path]):
-    """Candidate entry points: both ends of an open path, up to LOOP_SAMPLES vertices of a loop.
+def _entry_points(f: _Flat):
+    """Candidate entry points: both ends of an open path, some vertices of a loop.
 
     Returns (xy, path index, vertex index; -1 = the far end of an open path, i.e. reversed),
-    grouped by path, and each path's [first, last) range in them.
+    grouped by path, and each path's [first, last) range in them. Vectorised over all paths.
     """
-    n = len(paths)
-    loops = [i for i, p in enumerate(paths) if p.closed and len(p.coords) > 2]
-    counts = np.array([min(len(p.coords), 2) for p in paths], dtype=np.int64)
-    ring_pts, ring_verts = {}, {}
-    for i in loops:
-        ring = _ring(paths[i].coords)
-        vi = np.unique(np.linspace(0, len(ring) - 1, min(len(ring), LOOP_SAMPLES)).astype(np.int64))
-        ring_pts[i], ring_verts[i] = ring[vi], vi
-        counts[i] = len(vi)
+    n = len(f.n)
+    counts = np.minimum(f.n, 2)
+    if f.loop.any():
+        li = np.flatnonzero(f.loop)
+        m = f.m[li]
+        seg = np.hypot(*np.diff(f.xy, axis=0).T)
+        cs = np.r_[0.0, np.cumsum(seg)]
+        perim = cs[f.off[li] + f.n[li] - 1] - cs[f.off[li]]
+        s = np.clip(np.ceil(perim / LOOP_SAMPLE_MM - 1e-9).astype(np.int64), 1, LOOP_SAMPLES)
+        counts[li] = np.minimum(s, m)
     first = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64)
-    xy = np.empty((int(counts.sum()), 2))
-    vert = np.zeros(len(xy), dtype=np.int64)
-    entry, exit_ = _ends(paths)
-    xy[first] = entry
-    two = counts == 2
-    two[loops] = False
-    xy[first[two] + 1] = exit_[two]
-    vert[first[two] + 1] = -1
-    for i in loops:
-        xy[first[i]:first[i] + counts[i]] = ring_pts[i]
-        vert[first[i]:first[i] + counts[i]] = ring_verts[i]
     owner = np.repeat(np.arange(n), counts)
-    return xy, owner, vert, first, first + counts
+    j = np.arange(len(owner)) - first[owner]  # rank of the point within its path
+    vert = j.copy()
+    far = ~f.loop[owner] & (j == 1)
+    vert[far] = -1
+    lp = f.loop[owner]
+    if lp.any():
+        o = owner[lp]
+        c = counts[o]
+        vert[lp] = np.where(c > 1, (j[lp] * (f.m[o] - 1)) // np.maximum(c - 1, 1), 0)
+    idx = f.off[owner] + np.where(far, f.n[owner] - 1, vert)
+    return f.xy[idx], owner, vert, first, first + counts
 
 
-def _ring(c: np.ndarray) -> np.ndarray:
-    """A closed loop's distinct vertices (without the repeated closing one)."""
-    return c[:-1] if len(c) > 1 and np.array_equal(c[0], c[-1]) else c
+def _with_coords(p: Path, coords: np.ndarray) -> Path:
+    """A copy of ``p`` (every field) with other coordinates; cheaper than dataclasses.replace."""
+    q = object.__new__(type(p))
+    q.__dict__.update(p.__dict__)
+    q.coords = coords
+    return q
 
 
 def _nearest_neighbour(xy, owner, first, last, is_loop, start, k_list: int = 8) -> np.ndarray:
@@ -219,13 +238,15 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
     t0, cpu0 = time.perf_counter(), time.process_time()
     n = len(paths)
     start = np.asarray(start_xy, dtype=float).reshape(2)
-    before = travel_mm(paths, start)
-    stats = {"n_paths": n, "travel_before_mm": before}
     if n == 0:
+        stats = {"n_paths": 0, "travel_before_mm": 0.0}
         stats.update(travel_nn_mm=0.0, travel_after_mm=0.0, two_opt_rounds=0, two_opt_moves=0, time_s=0.0)
         return [], stats
-    loop = np.array([p.closed and len(p.coords) > 2 for p in paths])
-    xy, owner, vert, first, last = _entry_points(paths)
+    f = _Flat(paths)
+    before = float(np.hypot(*(f.entry - np.vstack([start, f.exit[:-1]])).T).sum())
+    stats = {"n_paths": n, "travel_before_mm": before}
+    loop = f.loop
+    xy, owner, vert, first, last = _entry_points(f)
     chosen = _nearest_neighbour(xy, owner, first, last, loop, start)
     order = owner[chosen]
     # entry vertex per path; open paths: vertex -1 means entered at the far end
@@ -241,47 +262,53 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
     # positions 1..n: order/flip arrays with a dummy at 0 for the start
     ordx = np.r_[-1, order]
     flipx = np.r_[False, flip]
-    rotx = np.r_[0, rot]
     deadline = cpu0 + time_budget_s  # CPU seconds, so a busy machine does not cut 2-opt short
     rounds, moves = _two_opt(A, B, ordx, flipx, neighbours, deadline, max_rounds)
-    # 2-opt moved loops' neighbours: re-pick each loop's entry vertex (odd then even positions, so
-    # a loop's neighbours are fixed while it moves)
-    rot_of = dict(zip(order.tolist(), rot.tolist()))
+    # 2-opt moved loops' neighbours: re-pick each loop's entry vertex among all its vertices (odd
+    # then even positions, so a loop's neighbours are fixed while it moves)
+    rot_of = np.zeros(n, dtype=np.int64)
+    rot_of[order] = rot
     pos_loop = np.flatnonzero(loop[np.maximum(ordx, 0)] & (ordx >= 0))
     for parity in (1, 0):
         sel = pos_loop[pos_loop % 2 == parity]
         if len(sel) == 0:
             continue
-        segs = [_ring(paths[ordx[p]].coords) for p in sel]
-        cnt = np.array([len(s) for s in segs])
-        pts = np.concatenate(segs)
+        ps = ordx[sel]
+        cnt = f.m[ps]
+        base = np.r_[0, np.cumsum(cnt)[:-1]]
         grp = np.repeat(np.arange(len(sel)), cnt)
+        k = np.arange(len(grp)) - base[grp]
+        pts = f.xy[f.off[ps][grp] + k]
         prev = B[sel - 1][grp]
         nxt_ok = (sel + 1 <= n)[grp]
         nxt = A[np.minimum(sel + 1, n)][grp]
         cost = np.hypot(*(pts - prev).T) + np.where(nxt_ok, np.hypot(*(pts - nxt).T), 0.0)
-        o = np.lexsort((cost, grp))
-        firsts = o[np.r_[0, np.cumsum(cnt)[:-1]]]
-        best = firsts - np.r_[0, np.cumsum(cnt)[:-1]]
+        # the cheapest vertex of each loop (the first of equals)
+        hit = np.flatnonzero(cost == np.minimum.reduceat(cost, base)[grp])
+        firsts = hit[np.r_[True, grp[hit][1:] != grp[hit][:-1]]]
         A[sel] = B[sel] = pts[firsts]
-        for p, b in zip(sel.tolist(), best.tolist()):
-            rot_of[int(ordx[p])] = b
+        rot_of[ps] = firsts - base
     after = float(np.hypot(*(A[1:] - B[:-1]).T).sum())
     if after > before:  # the input order was better: keep it
         out, after = list(paths), before
     else:
+        # every output path's coordinates as indices into the flat array, gathered at once
+        ps = ordx[1:]
+        fl = flipx[1:]
+        lp = loop[ps]
+        ln = np.where(lp, f.m[ps] + 1, f.n[ps])  # a loop gets its closing vertex back
+        base = np.r_[0, np.cumsum(ln)[:-1]]
+        grp = np.repeat(np.arange(n), ln)
+        k = np.arange(len(grp)) - base[grp]
+        pg = ps[grp]
+        idx = np.where(lp[grp], (k + rot_of[pg]) % np.maximum(f.m[pg], 1),
+                       np.where(fl[grp], f.n[pg] - 1 - k, k)) + f.off[pg]
+        big = f.xy[idx]
+        ends = np.cumsum(ln).tolist()
+        coords = [big[a:b] for a, b in zip([0] + ends[:-1], ends)]
         out = []
-        for p, f in zip(ordx[1:].tolist(), flipx[1:].tolist()):
-            path = paths[p]
-            if loop[p]:
-                r = rot_of.get(p, 0)
-                ring = _ring(path.coords)
-                if r:
-                    ring = np.roll(ring, -r, axis=0)
-                path = replace(path, coords=np.vstack([ring, ring[:1]]))
-            elif f:
-                path = replace(path, coords=path.coords[::-1].copy())
-            out.append(path)
+        for p, c, changed in zip(ps.tolist(), coords, (lp | fl).tolist()):
+            out.append(_with_coords(paths[p], c) if changed else paths[p])
     stats.update(
         travel_nn_mm=nn_travel,
         travel_after_mm=after,

@@ -98,26 +98,30 @@ def _polygons(geoms: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndar
     return parts[keep], owner[pi[keep]]
 
 
-def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int):
+def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detail: bool = False):
     """Concentric fill of pads and pours: rings at depth pen/2, pen/2 + step, ...
 
     Returns (rings, owner polygon of each ring, cores left after ``max_rings`` levels). Erosion is
     incremental (each level erodes the previous one by ``step``), vectorised over all polygons.
     Where a polygon runs out before the next level, the sliver deeper than pen/2 inside the last
-    ring gets its own ring (it is narrower than the pen, so its outline covers it).
+    ring gets its own ring (it is narrower than the pen, so its outline covers it). With
+    ``detail`` also the polygons eroded by pen/2 (where the pen's centre may go), one per polygon,
+    and each ring's depth (its erosion from the polygon's outline).
     """
-    rings, owners = [], []
+    rings, owners, depths = [], [], []
 
-    def add(g, o):
+    def add(g, o, depth):
         r, ri = shapely.get_rings(g, return_index=True)
         rings.append(r)
         owners.append(o[ri])
+        depths.append(np.full(len(r), depth))
 
-    cur, own = _polygons(shapely.buffer(polys, -pen / 2, quad_segs=QUAD_SEGS), np.arange(len(polys)))
+    safe = shapely.buffer(polys, -pen / 2, quad_segs=QUAD_SEGS)
+    cur, own = _polygons(safe, np.arange(len(polys)))
     for k in range(max_rings):
         if len(cur) == 0:
             break
-        add(cur, own)
+        add(cur, own, pen / 2 + k * step)
         if k == max_rings - 1:
             break  # what is left is hatched
         nxt = shapely.buffer(cur, -step, quad_segs=QUAD_SEGS)
@@ -125,11 +129,166 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int):
         if ended.any():
             sl, so = _polygons(shapely.buffer(cur[ended], -pen / 2, quad_segs=QUAD_SEGS), own[ended])
             if len(sl):
-                add(sl, so)
+                add(sl, so, pen + k * step)
         cur, own = _polygons(nxt[~ended], own[~ended])
     if not rings:
-        return np.zeros(0, dtype=object), np.zeros(0, dtype=np.int64), cur
-    return np.concatenate(rings), np.concatenate(owners), cur
+        rings, owners, depths = [np.zeros(0, dtype=object)], [np.zeros(0, dtype=np.int64)], [np.zeros(0)]
+    out = (np.concatenate(rings), np.concatenate(owners), cur)
+    return out + (safe, np.concatenate(depths)) if detail else out
+
+
+# Inner rings of a fill may cut their arcs coarser than the outer one: the pen's edge moves inwards
+# by at most this much, well inside the overlap with the ring outside it (pen - step).
+INNER_TOL_FRACTION = 0.25  # of the overlap between neighbouring passes
+
+
+def regular_polygons(polys: np.ndarray, rtol: float = 1e-6):
+    """Which polygons are regular n-gons without holes (n >= 8: flattened round pads), with their
+    centre (k, 2), circumradius and n. Vectorised over all polygons."""
+    k = len(polys)
+    ok = np.zeros(k, dtype=bool)
+    centre, radius, nside = np.zeros((k, 2)), np.zeros(k), np.zeros(k, dtype=np.int64)
+    if k == 0:
+        return ok, centre, radius, nside
+    ext = shapely.get_exterior_ring(polys)
+    xy, idx = shapely.get_coordinates(ext, return_index=True)
+    cnt = np.bincount(idx, minlength=k)
+    end = np.cumsum(cnt)
+    beg = end - cnt
+    last = np.zeros(len(xy), dtype=bool)
+    last[end[cnt > 0] - 1] = True
+    v, vi = xy[~last], idx[~last]  # distinct vertices (the closing one dropped)
+    nd = np.bincount(vi, minlength=k)
+    has = nd > 0
+    c = np.zeros((k, 2))
+    c[has] = np.add.reduceat(v, np.r_[0, np.cumsum(nd)[:-1]][has]) / nd[has, None]
+    r = np.hypot(*(v - c[vi]).T)
+    rmean = np.zeros(k)
+    rmean[has] = np.add.reduceat(r, np.r_[0, np.cumsum(nd)[:-1]][has]) / nd[has]
+    dev = np.zeros(k)
+    np.maximum.at(dev, vi, np.abs(r - rmean[vi]))
+    e = np.hypot(*np.diff(xy, axis=0).T)
+    same = idx[1:] == idx[:-1]
+    e, ei = e[same], idx[1:][same]
+    emean = np.bincount(ei, weights=e, minlength=k) / np.maximum(nd, 1)
+    edev = np.zeros(k)
+    np.maximum.at(edev, ei, np.abs(e - emean[ei]))
+    tol = rtol * np.maximum(rmean, 1e-3)
+    ok = (shapely.get_num_interior_rings(polys) == 0) & (nd >= 8) & (dev <= tol) & (edev <= tol)
+    return ok, c, rmean, nd
+
+
+def round_fills(polys: np.ndarray, pen: float, step: float, max_rings: int, outer_tol: float,
+                inner_tol: float):
+    """fill_rings for regular n-gon pads, in closed form and already chained into one path each.
+
+    A regular n-gon eroded by d is the same n-gon with its apothem less d, so every ring is the
+    pad's outline scaled about its centre. A pad's path is its outer ring, a radial step in to the
+    next ring and so on, ending at the centre (which covers what the last ring leaves: less than
+    the pen's radius). The pad is convex, so every step stays where the pen's centre may go.
+    Inner rings keep every m-th vertex while that moves the pen by at most ``inner_tol``.
+    Returns (coordinates per pad path, which pads are handled here: those that need fewer than
+    ``max_rings`` rings; the others keep their hatched core and go through fill_rings).
+    """
+    ok, c, R, n = regular_polygons(polys)
+    a = R * np.cos(np.pi / np.maximum(n, 3))  # apothem
+    room = a - pen / 2
+    nlev = np.where(room > 1e-9, np.floor((room - 1e-9) / step).astype(np.int64) + 1, 0)
+    sel = np.flatnonzero(ok & (nlev > 0) & (nlev < max_rings))
+    if len(sel) == 0:
+        return [], sel
+    ext = shapely.get_exterior_ring(polys[sel])
+    xy, idx = shapely.get_coordinates(ext, return_index=True)
+    cnt = np.bincount(idx, minlength=len(sel))
+    vbeg = np.r_[0, np.cumsum(cnt)[:-1]]  # each pad's vertex 0 in xy
+    nl, ns, cs, Rs, As = nlev[sel], n[sel], c[sel], R[sel], a[sel]
+    # rings: pad p, level k = 0..nl-1, at apothem As - pen/2 - k step; then the centre
+    rp = np.repeat(np.arange(len(sel)), nl)
+    rk = np.arange(len(rp)) - np.repeat(np.cumsum(nl) - nl, nl)
+    scale = (As[rp] - pen / 2 - rk * step) / As[rp]
+    rho = Rs[rp] * scale  # ring circumradius
+    nsr = ns[rp]
+    tol = np.where(rk == 0, outer_tol, inner_tol)
+    m = np.ones(len(rp), dtype=np.int64)
+    for cand in (2, 3, 4, 6, 8, 12, 16):
+        fits = (nsr % cand == 0) & (nsr // cand >= 6) & (rho * (1 - np.cos(np.pi * cand / nsr)) <= tol)
+        m = np.where(fits, cand, m)
+    nv = nsr // m + 1  # with the closing vertex
+    # per path: its rings then the centre point
+    per_pad = np.bincount(rp, weights=nv, minlength=len(sel)).astype(np.int64) + 1
+    total = int(per_pad.sum())
+    out = np.empty((total, 2))
+    pstart = np.r_[0, np.cumsum(per_pad)[:-1]]
+    # ring vertex rows
+    rstart = pstart[rp] + (np.cumsum(nv) - nv) - (np.cumsum(nv) - nv)[np.r_[0, np.cumsum(nl)[:-1]]][rp]
+    rr = np.repeat(np.arange(len(rp)), nv)
+    j = np.arange(len(rr)) - np.repeat(np.cumsum(nv) - nv, nv)
+    vj = (j * m[rr]) % nsr[rr]
+    p = rp[rr]
+    src = xy[vbeg[p] + vj]
+    out[rstart[rr] + j] = cs[p] + (src - cs[p]) * scale[rr, None]
+    out[pstart + per_pad - 1] = cs
+    ends = (pstart + per_pad).tolist()
+    return [out[b:e] for b, e in zip(pstart.tolist(), ends)], sel
+
+
+def chain_rings(rings: np.ndarray, owner: np.ndarray, safe: np.ndarray, depth: np.ndarray, pen: float):
+    """Join each polygon's concentric rings into as few paths as the copper allows.
+
+    ``rings`` come level by level (outermost first); ``owner`` indexes ``safe``, the polygon
+    eroded by pen/2. A polygon's rings are taken in that order: each is entered at its vertex
+    nearest to where the previous one was entered (and closed, so it is left there too), joined
+    by a straight pen-down step when that step stays inside ``safe`` (so it prints nothing outside
+    the copper), else a new path begins. A step that ends at depth ``depth`` (a ring's erosion
+    from the polygon's outline) and is no longer than depth - pen/2 needs no test: it lies in the
+    disc of that radius round its end, which is inside ``safe``. Returns (coordinates per path,
+    closed flag per path).
+    """
+    xy, idx = shapely.get_coordinates(rings, return_index=True)
+    cnt = np.bincount(idx, minlength=len(rings))
+    beg = np.r_[0, np.cumsum(cnt)[:-1]]
+    closed = (cnt > 2) & np.all(xy[beg] == xy[(beg + cnt - 1).clip(min=0)], axis=1)
+    m = np.where(closed, cnt - 1, cnt)  # distinct vertices
+    keep = np.flatnonzero(m >= 2)
+    if len(keep) == 0:
+        return [], []
+    keep = keep[np.argsort(owner[keep], kind="stable")]  # by owner, level order kept
+    o = owner[keep]
+    newg = np.r_[True, o[1:] != o[:-1]]
+    gstart = np.flatnonzero(newg)
+    rank = np.arange(len(keep)) - np.repeat(gstart, np.diff(np.r_[gstart, len(keep)]))
+    rot = np.zeros(len(keep), dtype=np.int64)
+    join = np.zeros(len(keep), dtype=bool)
+    here = xy[beg[keep]]  # entry point of each ring, filled rank by rank
+    for r in range(1, int(rank.max()) + 1 if len(rank) else 0):
+        s = np.flatnonzero(rank == r)
+        rs = keep[s]
+        ms = m[rs]
+        g = np.repeat(np.arange(len(s)), ms)
+        k = np.arange(len(g)) - np.repeat(np.cumsum(ms) - ms, ms)
+        pts = xy[beg[rs][g] + k]
+        d = np.hypot(*(pts - here[s - 1][g]).T)
+        gb = np.r_[0, np.cumsum(ms)[:-1]]
+        hit = np.flatnonzero(d == np.minimum.reduceat(d, gb)[g])
+        first = hit[np.r_[True, g[hit][1:] != g[hit][:-1]]]
+        rot[s] = k[first]
+        here[s] = pts[first]
+        short = d[first] <= np.maximum(depth[rs], depth[keep[s - 1]]) - pen / 2 - 1e-9
+        join[s[short]] = True
+        t = s[~short]
+        if len(t):
+            seg = shapely.linestrings(np.stack([here[t - 1], here[t]], 1).reshape(-1, 2),
+                                      indices=np.repeat(np.arange(len(t)), 2))
+            join[t] = shapely.covered_by(seg, safe[o[t]])
+    # every ring rotated to its entry vertex and closed, joined rings run on in one path
+    ln = m[keep] + 1
+    rr = np.repeat(np.arange(len(keep)), ln)
+    k = np.arange(len(rr)) - np.repeat(np.cumsum(ln) - ln, ln)
+    big = xy[beg[keep][rr] + (k + rot[rr]) % m[keep][rr]]
+    pstart = np.flatnonzero(~join)  # rings that begin a path
+    cut = np.r_[np.cumsum(ln) - ln, len(big)][np.r_[pstart, len(keep)]].tolist()
+    nring = np.diff(np.r_[pstart, len(keep)])
+    return [big[a:b] for a, b in zip(cut[:-1], cut[1:])], (nring == 1).tolist()
 
 
 def hatch(cores: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -215,11 +374,23 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     pads = shapely.get_parts(np.asarray([layer.pads], dtype=object))
     pads = pads[(shapely.get_type_id(pads) == 3) & ~shapely.is_empty(pads)]
     n_pads = len(pads)
-    rings, rown, cores = fill_rings(pads, pen, step, max_rings)
+    inner_tol = max(SIMPLIFY_MM, INNER_TOL_FRACTION * (pen - step))
+    round_paths, fast = round_fills(pads, pen, step, max_rings, SIMPLIFY_MM, inner_tol)
+    paths += [Path(c, "print", "pad fill", False) for c in round_paths]
+    rest = np.ones(n_pads, dtype=bool)
+    rest[fast] = False
+    rest = np.flatnonzero(rest)
+    rings, rown, cores, safe, depth = fill_rings(pads[rest], pen, step, max_rings, detail=True)
     filled = np.zeros(n_pads, dtype=bool)
-    filled[rown] = True
+    filled[fast] = True
+    filled[rest[rown]] = True
     narrow_pads = ~filled
-    paths += paths_from_lines(_thin(rings), "print", "pad fill")
+    if len(rings):
+        shapely.prepare(safe)
+        thin = shapely.simplify(rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
+                                preserve_topology=False)
+        coords, closed = chain_rings(thin, rown, safe, depth, pen)
+        paths += [Path(c, "print", "pad fill", f) for c, f in zip(coords, closed)]
     hl, _ = hatch(cores, step)
     paths += paths_from_lines(hl, "print", "pour hatch", closed=False)
     timing["pads_s"] = time.perf_counter() - t1
