@@ -107,7 +107,7 @@ def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimat
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
                 timings: dict | None = None) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
     """Toolpaths and placement for every input, then the move table (checked against travel)."""
-    from .toolpath import Path, order_paths
+    from .toolpath import order_paths
 
     progress = progress or null_progress()
     timings = {} if timings is None else timings
@@ -250,11 +250,7 @@ def moves_csv(moves: Moves) -> str:
 
 def plan_csv(plan) -> str:
     """plan.csv: one row per timed move (index,kind,t_start_s,duration_s,length_mm,...)."""
-    from .outputs import csv_text
-
-    table = plan.table()
-    names = list(table)
-    return csv_text(names, [table[k] for k in names], ["%d" if k == "index" else None for k in names])
+    return plan.csv_text()
 
 
 def _lengths_by_kind(moves: Moves) -> dict:
@@ -333,7 +329,7 @@ def showcase_move(plan) -> int:
 def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, object]]:
     """Every file of OUTDIR: (name, content), content being text, bytes, or a writer taking the
     path (large arrays are written by their own module, also atomically)."""
-    from .outputs import csv_text, figure_png, json_text
+    from .outputs import figure_png, json_text
     from .report.preview import preview_figure
 
     files: list[tuple[str, bytes | str]] = [("moves.csv", moves_csv(job.moves))]

@@ -36,8 +36,6 @@ Bad input (decided here, tested in tests/test_planner.py):
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -114,25 +112,19 @@ class Plan:
             "blend_s": self.blend,
         }
 
+    def csv_text(self) -> str:
+        """``table()`` as CSV text (plan.csv)."""
+        from .outputs import csv_text
+
+        cols = self.table()
+        return csv_text(TABLE_COLUMNS, [cols[c] for c in TABLE_COLUMNS],
+                        ["%d", None] + ["%.12g"] * (len(TABLE_COLUMNS) - 2))
+
     def to_csv(self, path) -> None:
         """Write ``table()`` as CSV (via a temporary name, then os.replace)."""
-        cols = self.table()
-        path = os.fspath(path)
-        d = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=".plan-", suffix=".csv", dir=d)
-        try:
-            with os.fdopen(fd, "w", newline="") as fh:
-                fh.write(",".join(TABLE_COLUMNS) + "\n")
-                num = np.column_stack([cols[c] for c in TABLE_COLUMNS[2:]]) if len(self) else np.zeros((0, 9))
-                idx = cols["index"]
-                kinds = cols["kind"]
-                for i in range(len(self)):  # text output only; the plan itself is vectorised
-                    fh.write(f"{idx[i]},{kinds[i]}," + ",".join(f"{x:.12g}" for x in num[i]) + "\n")
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        from .outputs import write_text_atomic
+
+        write_text_atomic(path, self.csv_text())
 
     def time_by_kind(self) -> dict[str, float]:
         """Planned time per move kind (s), for the kinds present."""

@@ -13,8 +13,6 @@ the output plus a few MB. q, qd, qdd and qddd are (M, 3) views of one (4, 3, M) 
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -237,17 +235,9 @@ def _columns(traj: Trajectory):
 
 
 def _atomic_write(path, write):
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".traj-", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from .outputs import write_with
+
+    write_with(path, write)
 
 
 def save_npz(traj: Trajectory, path) -> None:

@@ -1,6 +1,7 @@
 """The command line as a user meets it: exit codes, error messages, nothing left behind on error."""
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -50,6 +51,10 @@ def test_plan_sample_board(tmp_path):
     header = (out / "moves.csv").read_text().splitlines()[0]
     assert header == "index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source"
     assert not list(out.glob("*.tmp")) and not list(out.glob(".*"))
+    # written through temporary files, but with the usual permissions (not mkstemp's 0600)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (out / "moves.csv").stat().st_mode & 0o777 == 0o666 & ~umask
 
 
 def test_info_json_contract():

@@ -164,17 +164,9 @@ def test_read_gerber_backend_passes_through(tmp_path):
 
 def test_read_dispatches_excellon_and_gcode():
     drl = corpus_file("kicad-older/chibi_2024.drl")
-    try:
-        from pcbgantry.board.excellon import read_excellon  # noqa: F401  (another engineer's)
-    except ImportError:
-        pytest.skip("excellon reader not there yet")
     layer = read(str(drl))
     assert layer.kind == "excellon" and layer.role == "drill" and len(layer.holes) > 0
     ngc = corpus_file("kroneum/holes.nc")
-    try:
-        from pcbgantry.board.gcode import read_gcode  # noqa: F401
-    except ImportError:
-        pytest.skip("gcode reader not there yet")
     prog = read(str(ngc))
     assert not hasattr(prog, "dark")
 

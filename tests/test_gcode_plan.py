@@ -50,8 +50,7 @@ def grbl_junction_speed2(u_in, u_out, a, delta):
 @pytest.mark.parametrize("rel", PROGRAMS)
 def test_corpus_program_respects_limits_in_both_profiles(rel):
     prog, m, moves = corpus_moves(rel)
-    if not len(moves):
-        pytest.skip(f"{rel} has no motion")
+    assert len(moves) > 10
     vmax = np.array([a.v_max_mm_s for a in m.axes])
     amax = np.array([a.a_max_mm_s2 for a in m.axes])
     plans = {}

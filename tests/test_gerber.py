@@ -4,6 +4,7 @@ two backends (gerbonara, pygerber) and gerbv cross-checking each other on the re
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import subprocess
 import time
@@ -494,6 +495,9 @@ def gerbv_dark_area(path: Path, out: Path, bounds) -> float:
 def test_dark_area_agrees_with_gerbv(rel, tmp_path):
     """gerbv (libgerbv, what pcb2gcode reads Gerbers with) is the field's reference renderer."""
     if shutil.which("gerbv") is None:
+        # CI installs it (.ci/run); elsewhere it is an optional reference
+        if os.environ.get("CI"):
+            pytest.fail("gerbv is not installed: .ci/run installs the Debian package gerbv")
         pytest.skip("gerbv is not installed (Debian package gerbv)")
     p = corpus_file(rel)
     layer = read_gerber(str(p))

@@ -4,8 +4,6 @@ v_b, v_mp marked. Matplotlib with the Agg backend (no display needed)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 
 import matplotlib
 
@@ -20,7 +18,7 @@ REGION_COLOURS = {"accelerate": "#4C72B0", "blend": "#DD8452", "cruise": "#55A86
 
 def profile_figure(plan, index: int, path, n_points: int = 400):
     """Plot move ``index`` of ``plan`` (velocity against time from the move's start) to ``path``
-    (format from its suffix) and return the path; with ``path=None`` return the figure."""
+    (PNG) and return the path; with ``path=None`` return the figure."""
     i = int(index)
     if not 0 <= i < len(plan):
         raise IndexError(f"move {index} not in a plan of {len(plan)} moves")
@@ -70,18 +68,10 @@ def profile_figure(plan, index: int, path, n_points: int = 400):
     fig.tight_layout()
     if path is None:
         return fig
-    path = os.fspath(path)
-    root, ext = os.path.splitext(path)
-    fd, tmp = tempfile.mkstemp(prefix=".fig-", suffix=ext or ".png", dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    try:
-        fig.savefig(tmp)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    from ..outputs import figure_png, write_bytes_atomic
+
+    write_bytes_atomic(path, figure_png(fig))
+    return str(path)
 
 
 def speed_colours(plan, cmap: str = "viridis", vmax: float | None = None):

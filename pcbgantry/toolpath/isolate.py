@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import shapely
 
 from .paths import Toolpaths, paths_from_lines, rings_of, source_name, total_length
