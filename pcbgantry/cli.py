@@ -316,16 +316,25 @@ def cmd_info(args) -> int:
     return 0
 
 
+def _plan_options(args, **override):
+    """The options the plan-reading commands share, from their arguments."""
+    from .job import PlanOptions
+
+    opts = dict(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
+                profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
+                junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors,
+                coverage=args.coverage)
+    opts.update(override)
+    return PlanOptions(**opts)
+
+
 def cmd_plan(args) -> int:
     from . import machine as machine_mod
-    from .job import PlanOptions, render_outputs, run_plan
+    from .job import render_outputs, run_plan
     from .outputs import write_all
 
     m = machine_mod.load(args.machine)
-    opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
-                       profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
-                       junction_deviation_mm=args.junction_deviation, sample_rate_hz=args.sample_rate,
-                       limit_by_motors=args.limit_by_motors, coverage=args.coverage)
+    opts = _plan_options(args, sample_rate_hz=args.sample_rate)
     progress = _progress(args)
     job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress)
     files = render_outputs(job, csv_trajectory=args.csv)
@@ -379,14 +388,11 @@ def cmd_machine(args) -> int:
 def cmd_report(args) -> int:
     from . import machine as machine_mod
     from .analysis import analyse, is_plan_dir, load_plan_dir, report_files
-    from .job import PlanOptions, run_plan
+    from .job import run_plan
     from .outputs import write_all
 
     m = machine_mod.load(args.machine)
-    opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
-                       profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
-                       junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors,
-                       coverage=args.coverage)
+    opts = _plan_options(args)
     if not 0 < args.margin <= 1:
         raise InputError(f"--margin {args.margin}: must be in (0, 1]")
     progress = _progress(args)
@@ -465,17 +471,14 @@ def cmd_stream(args) -> int:
     from .analysis import is_plan_dir, load_plan_dir
     from .can.session import source_for_job
     from .can.stream import StreamError, stream
-    from .job import PlanOptions, run_plan
+    from .job import run_plan
     from .outputs import write_text_atomic
 
     m = machine_mod.load(args.machine)
     if len(args.files) == 1 and is_plan_dir(args.files[0]):
         job = load_plan_dir(args.files[0], m)
     else:
-        opts = PlanOptions(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
-                           profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
-                           junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors,
-                           coverage="off")
+        opts = _plan_options(args, coverage="off")
         job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
                        progress=_progress(args))
     source = source_for_job(job, args.period)
