@@ -440,29 +440,25 @@ class DriveNode:
             keys.append((entry >> 16, (entry >> 8) & 0xFF))
         return tuple(keys)
 
+    def _channels(self, comm_base: int, map_base: int, rx: bool) -> list[_Pdo]:
+        """The valid PDO channels whose communication objects start at ``comm_base``."""
+        out = []
+        for n in range(512):
+            comm = comm_base + n
+            if comm not in self.od:
+                break
+            cob = self.values[(comm, 1)]
+            if cob & p.COB_ID_INVALID:
+                continue
+            keys = self._mapped(map_base + n)
+            extra = {"csp": keys == (K_CONTROLWORD, K_TARGET_POSITION)} if rx else {}
+            out.append(_Pdo(cob & 0x7FF, self.values[(comm, 2)], keys, self._pdo_struct(keys), **extra))
+        return out
+
     def _rebuild(self) -> None:
         """PDO channels, SYNC and EMCY COB-IDs from the communication objects."""
-        self.rpdos: dict[int, _Pdo] = {}
-        self.tpdos: list[_Pdo] = []
-        for n in range(512):
-            comm = p.OD_RPDO_COMM + n
-            if comm not in self.od:
-                break
-            cob = self.values[(comm, 1)]
-            if cob & p.COB_ID_INVALID:
-                continue
-            keys = self._mapped(p.OD_RPDO_MAP + n)
-            self.rpdos[cob & 0x7FF] = _Pdo(cob & 0x7FF, self.values[(comm, 2)], keys, self._pdo_struct(keys),
-                                           csp=keys == (K_CONTROLWORD, K_TARGET_POSITION))
-        for n in range(512):
-            comm = p.OD_TPDO_COMM + n
-            if comm not in self.od:
-                break
-            cob = self.values[(comm, 1)]
-            if cob & p.COB_ID_INVALID:
-                continue
-            keys = self._mapped(p.OD_TPDO_MAP + n)
-            self.tpdos.append(_Pdo(cob & 0x7FF, self.values[(comm, 2)], keys, self._pdo_struct(keys)))
+        self.rpdos = {pdo.cob_id: pdo for pdo in self._channels(p.OD_RPDO_COMM, p.OD_RPDO_MAP, rx=True)}
+        self.tpdos = self._channels(p.OD_TPDO_COMM, p.OD_TPDO_MAP, rx=False)
         self._event_tpdos = [t for t in self.tpdos if t.trans_type >= 254]
         self._sync_tpdos = [t for t in self.tpdos if t.trans_type <= 240]
         self.sync_cob_id = self.values[K_COB_ID_SYNC] & 0x7FF
