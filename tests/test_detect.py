@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import CORPUS, corpus_file
+from conftest import corpus_file
 from pcbgantry.board import read
 from pcbgantry.board.detect import detect_kind, detect_role, looks_like_gerber
 from pcbgantry.board.layer import ROLES
@@ -172,6 +172,4 @@ def test_read_dispatches_excellon_and_gcode():
 
 
 def test_corpus_present():
-    if not CORPUS.exists():
-        pytest.skip("corpus absent")
-    assert (CORPUS / "kicad-older").is_dir()
+    assert corpus_file("kicad-older").is_dir()

@@ -430,8 +430,7 @@ def test_gerbonara_reads_every_corpus_gerber(rel):
 
 
 def test_corpus_has_all_eleven_folders():
-    if not CORPUS.exists():
-        pytest.skip("corpus absent")
+    corpus_file("")  # skips when ../shared/corpus is absent
     folders = {rel.split("/")[0] for rel in CORPUS_GERBERS}
     assert len(folders) == 11
 

@@ -468,18 +468,16 @@ def assert_stream_log_matches_candump(stream_log: Path, candump_log: Path, summa
     assert sum(1 for f in dump if f.arbitration_id == 0x080) >= summary.get("cycles", 1)
 
 
-def test_stream_to_drive_sim_processes_match_candump(vm_out):
-    """The streamer and the simulated drives as separate processes on a real vcan0; candump's
-    capture must hold exactly the frames the streamer logged, in the same order per direction."""
-    out = vm_out
-    (out / "drive.py").write_text(DRIVE_SCRIPT)
-    (out / "stream.py").write_text(STREAM_SCRIPT)
+def run_drives_and_streamer(out, drive_cmd: str, stream_cmd: str) -> None:
+    """In the VM: ``drive_cmd`` in the background, then ``stream_cmd`` once the drives and candump
+    listen on vcan0; the stream must succeed, the drives stop cleanly on SIGTERM, and candump's
+    capture must hold exactly the frames the streamer logged (out/stream.log, out/summary.json)."""
     q = shlex.quote
     script = (
-        f"python3 {q(str(out / 'drive.py'))} > {q(str(out / 'drive.out'))} 2>&1 & D=$!; "
+        f"{drive_cmd} > {q(str(out / 'drive.out'))} 2>&1 & D=$!; "
         # candump (1 receiver) + the drives' bus (1 receiver) bound
         f"python3 {q(str(GUEST))} wait-listeners vcan0 2 --timeout 400 || exit 90; "
-        f"python3 {q(str(out / 'stream.py'))} {q(str(out))}; rc=$?; "
+        f"{stream_cmd}; rc=$?; "
         "kill -TERM $D; wait $D; drc=$?; "
         '[ $rc = 0 ] && [ $drc != 0 ] && rc=91; exit $rc'
     )
@@ -491,8 +489,17 @@ def test_stream_to_drive_sim_processes_match_candump(vm_out):
     assert rc == 0, f"rc {rc}\n{detail}"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ok"], summary
-
     assert_stream_log_matches_candump(out / "stream.log", out / "candump.log", summary)
+
+
+def test_stream_to_drive_sim_processes_match_candump(vm_out):
+    """The streamer and the simulated drives as separate processes on a real vcan0 (library API)."""
+    out = vm_out
+    (out / "drive.py").write_text(DRIVE_SCRIPT)
+    (out / "stream.py").write_text(STREAM_SCRIPT)
+    q = shlex.quote
+    run_drives_and_streamer(out, f"python3 {q(str(out / 'drive.py'))}",
+                            f"python3 {q(str(out / 'stream.py'))} {q(str(out))}")
 
 
 def _cli_help(sub: str) -> str | None:
@@ -524,20 +531,6 @@ def test_cli_drive_sim_and_stream_processes_match_candump(vm_out):
     assert r.returncode == 0, r.stdout + r.stderr
     q = lambda p: shlex.quote(str(p))  # noqa: E731
     bus = "--interface socketcan --channel vcan0"
-    script = (
-        f"pcbgantry drive-sim {bus} > {q(out / 'drive.out')} 2>&1 & D=$!; "
-        f"python3 {q(GUEST)} wait-listeners vcan0 2 --timeout 400 || exit 90; "
-        f"pcbgantry stream {q(plan)} {bus} --fast --log {q(out / 'stream.log')} "
-        f"--json {q(out / 'summary.json')} {slow}; rc=$?; "
-        "kill -TERM $D; wait $D; drc=$?; "
-        '[ $rc = 0 ] && [ $drc != 0 ] && rc=91; exit $rc'
-    )
-    rc, out = run_in_vm(
-        ["python3", GUEST, "with-candump", "--log", out / "candump.log", "--", "sh", "-c", script],
-        timeout=1200, out_dir=out,
-    )
-    detail = console_tail(out) + "\n" + ((out / "drive.out").read_text() if (out / "drive.out").exists() else "")
-    assert rc == 0, f"rc {rc}\n{detail}"
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["ok"], summary
-    assert_stream_log_matches_candump(out / "stream.log", out / "candump.log", summary)
+    run_drives_and_streamer(out, f"pcbgantry drive-sim {bus}",
+                            f"pcbgantry stream {q(plan)} {bus} --fast --log {q(out / 'stream.log')} "
+                            f"--json {q(out / 'summary.json')} {slow}")
