@@ -22,50 +22,127 @@ from .machine import Machine
 from .movetable import KIND_CODES, KIND_NAMES, Moves
 from .progress import Progress, null_progress
 
-DEFAULT_RATE_HZ = 1000.0
+#: The report's sample rate follows the blend half-width h, the shortest time over which the
+#: loads change shape (the force ramps across each half-blend, eq. 37; elsewhere it is constant
+#: or follows the speed): SAMPLES_PER_BLEND samples per h show every blend as a ramp in
+#: dynamics.csv and the integrals (energy, RMS) miss only the rounding of its corners. Peaks,
+#: the verdict and the plotted envelopes do not depend on the rate: the loads are also computed
+#: at every knot of the profile (both sides of each phase boundary, where they jump or turn).
+#: With the default h = 5 ms that is 400 Hz. A plan without blends gets FALLBACK_RATE_HZ.
+SAMPLES_PER_BLEND = 2
+MAX_DEFAULT_RATE_HZ = 1000.0
+FALLBACK_RATE_HZ = 1000.0
+BLOCK_SAMPLES = 65536  # samples per block of the pass over the trajectory (~15 MB of loads)
+KNOT_BLOCK_MOVES = 16384
+#: A half-blend shorter than this is an acceleration step to the motor driver (its current
+#: loop runs at a 20-50 kHz chopper period): at its knots the jerk, and so L di/dt, is taken as 0
+#: rather than a / h with h -> 0 (the profile leaves half-blends of 1e-19 s on some moves;
+#: counting their L di/dt would report peak voltages of 1e15 V).
+KNOT_JERK_MIN_S = 50e-6
+SERIES = ("force_N", "torque_Nm", "current_A", "power_mech_W", "power_elec_W")  # plotted over time
+PLOT_COLUMNS = 1440  # envelope columns over time: the report's 12 in wide figures at 120 dpi
+SPEED_COLUMNS = 400  # envelope columns of required torque against motor speed
+
+#: dynamics.csv decimals per unit: below what the machine can resolve (a microstep is 12.5 um on
+#: X/Y, 2.5 um on Z; mm/s and mm/s^2 to the same um) and 4-6 significant digits at the loads'
+#: usual size (forces of N, torques of 0.01-0.5 N m, currents of 0.01-2 A, powers of mW-W).
+CSV_DECIMALS = {"s": 6, "mm": 3, "mm_s": 3, "mm_s2": 3, "N": 4, "W": 6, "Nm": 6, "A": 6, "V": 4}
+
+
+def default_rate_hz(plan) -> float:
+    """SAMPLES_PER_BLEND per the shortest blend asked for, rounded up to 100 Hz and capped."""
+    h = np.asarray(getattr(plan, "blend_asked", ()), dtype=float)
+    h = h[h > 0]
+    if not h.size:
+        return FALLBACK_RATE_HZ
+    return float(min(MAX_DEFAULT_RATE_HZ, 100.0 * math.ceil(SAMPLES_PER_BLEND / float(h.min()) / 100.0 - 1e-9)))
+
+
+class MoveVerdict:
+    """The feasibility verdict per plan row, gathered a block of samples at a time: each row's
+    worst torque ratio (required / (margin x available), > 1 infeasible), on which axis and when,
+    and which axes are infeasible on it."""
+
+    def __init__(self, n_rows: int):
+        self.worst = np.zeros(n_rows)
+        self.worst_axis = np.zeros(n_rows, np.int8)
+        self.worst_t = np.zeros(n_rows)
+        self.bad = np.zeros((n_rows, 3), bool)
+        self.worst_by_axis = np.zeros(3)
+
+    def add(self, feasibility, rows: np.ndarray, t: np.ndarray) -> None:
+        """A dynamics.Feasibility of some samples, with their plan rows and times."""
+        if len(feasibility.ratio):
+            self.worst_by_axis = np.maximum(self.worst_by_axis, feasibility.ratio.max(axis=0))
+        bad = feasibility.infeasible_samples
+        if not bad.size:
+            return
+        ratio, row = feasibility.ratio[bad], rows[bad]
+        for k in range(3):
+            self.bad[row[ratio[:, k] > 1.0], k] = True
+        worst = ratio.max(axis=1)
+        order = np.argsort(-worst, kind="stable")
+        _, first = np.unique(row[order], return_index=True)
+        pick = order[first]  # each row's worst sample here
+        r = row[pick]
+        better = worst[pick] > self.worst[r]
+        r, pick = r[better], pick[better]
+        self.worst[r] = worst[pick]
+        self.worst_axis[r] = ratio[pick].argmax(axis=1)
+        self.worst_t[r] = t[bad][pick]
+
+    def rows(self) -> np.ndarray:
+        """The infeasible rows, worst first."""
+        r = np.flatnonzero(self.bad.any(axis=1))
+        return r[np.argsort(-self.worst[r], kind="stable")]
 
 
 @dataclass
 class Analysis:
+    """A sampled plan and what the report needs of its loads, reduced a block at a time (the
+    per-sample loads are never all held: ``loads`` recomputes a block on demand)."""
+
     job: Job
     trajectory: object  # trajectory.Trajectory
-    loads: object  # dynamics.Loads
-    feasibility: object  # dynamics.Feasibility
     motors: bool
     margin: float
+    stats: object  # dynamics.LoadStats: samples and knots
+    verdict: MoveVerdict | None
+    series: dict  # Loads field -> Envelope over time (3 series: the axes), samples and knots
+    torque_by_speed: list | None  # per axis: Envelope of |torque| over |motor speed|
+    dynamic_force_peak: np.ndarray  # per axis max |F - G| (what makes an axis busy)
     limit_report: dict | None = None
     timings_s: dict = field(default_factory=dict)
 
+    def loads(self, s0: int = 0, s1: int | None = None):
+        """dynamics.Loads of samples s0 .. s1 - 1."""
+        from .dynamics import inverse_dynamics
+
+        tr = self.trajectory
+        sl = slice(s0, s1)
+        return inverse_dynamics(self.job.machine, tr.t[sl], tr.qd[sl], tr.qdd[sl], tr.qddd[sl], motors=self.motors)
+
     def infeasible_moves(self) -> list[dict]:
         """The infeasible moves, worst first: move index, kind, source, worst torque ratio."""
-        f = self.feasibility
-        if f is None or f.ok:
+        if self.verdict is None:
             return []
-        plan = self.job.plan
-        row = self.trajectory.move[f.infeasible_samples]
-        ratio = f.ratio[f.infeasible_samples].max(axis=1)
-        axis = f.ratio[f.infeasible_samples].argmax(axis=1)
-        order = np.argsort(-ratio, kind="stable")
-        seen: dict[int, dict] = {}
-        for k in order:
-            r = int(row[k])
-            if r in seen:
-                continue
+        plan, v = self.job.plan, self.verdict
+        out = []
+        for r in v.rows().tolist():
             mi = int(plan.index[r])
-            seen[r] = {"move": mi, "kind": KIND_NAMES[int(plan.kind[r])],
-                       "source": self.job.moves.source_of(mi), "axis": "XYZ"[int(axis[k])],
-                       "torque_ratio": float(ratio[k]), "t_s": float(self.trajectory.t[f.infeasible_samples[k]])}
-        return list(seen.values())
+            out.append({"move": mi, "kind": KIND_NAMES[int(plan.kind[r])], "source": self.job.moves.source_of(mi),
+                        "axis": "XYZ"[int(v.worst_axis[r])], "torque_ratio": float(v.worst[r]),
+                        "t_s": float(v.worst_t[r])})
+        return out
 
     def axis_summary(self) -> list[dict]:
-        s = self.loads.summary()
-        if self.feasibility is not None:
+        s = self.stats.summary()
+        if self.verdict is not None:
             for k, d in enumerate(s):
-                bad_rows = np.unique(self.trajectory.move[self.feasibility.infeasible_samples[
-                    self.feasibility.ratio[self.feasibility.infeasible_samples, k] > 1]])
-                d["feasible"] = bool(bad_rows.size == 0)
-                d["infeasible_moves"] = int(bad_rows.size)
-                d["worst_torque_ratio"] = float(self.feasibility.ratio[:, k].max()) if len(self.feasibility.ratio) else 0.0
+                n_bad = int(self.verdict.bad[:, k].sum())
+                d["feasible"] = n_bad == 0
+                d["infeasible_moves"] = n_bad
+                d["worst_torque_ratio"] = float(self.verdict.worst_by_axis[k])
         return s
 
 
@@ -149,73 +226,149 @@ def load_plan_dir(path: str, machine: Machine, options: PlanOptions | None = Non
 # Analysis
 
 
-def analyse(job: Job, rate_hz: float = DEFAULT_RATE_HZ, motors: bool = True, margin: float | None = None,
+def profile_jets(plan, machine, rows, v, acc, jerk):
+    """Joint velocity, acceleration and jerk (m/s..., (n, 3)) from path rates along plan
+    ``rows`` (mm/s...): the gantry's joints are linear in the machine position (kinematics)."""
+    from . import kinematics as kin
+
+    rates = kin.for_machine(machine, unit="mm").joint_rates(np.eye(3)) / 1000.0  # m of joint per mm of path
+    u = np.asarray(plan.u)[rows] @ rates
+    return v[:, None] * u, acc[:, None] * u, jerk[:, None] * u
+
+
+def knot_jets(plan, machine, lo: int, hi: int):
+    """Both sides of every phase boundary of plan rows lo .. hi - 1 (the start and the end of each
+    phase of positive duration), in time order: (t, qd, qdd, qddd, rows). Between knots the
+    acceleration is linear and the speed quadratic, so the loads' extremes sit here."""
+    t0, _, v0, a0, j = plan.profile.piece_table(lo, hi)
+    dur = np.empty_like(t0)
+    dur[:, :-1] = t0[:, 1:] - t0[:, :-1]
+    dur[:, -1] = plan.profile.duration[lo:hi] - t0[:, -1]
+    live = dur > 0
+    j = np.where(dur >= KNOT_JERK_MIN_S, j, 0.0)
+    d = np.stack([np.zeros_like(dur), dur], axis=-1)  # (moves, 5, 2): start and end of a phase
+    v = v0[..., None] + d * (a0[..., None] + d * j[..., None] / 2.0)
+    acc = a0[..., None] + d * j[..., None]
+    jk = np.broadcast_to(j[..., None], d.shape)
+    keep = np.broadcast_to(live[..., None], d.shape)
+    rows = np.broadcast_to(np.arange(lo, hi)[:, None, None], d.shape)[keep]
+    t = (np.asarray(plan.t_start)[lo:hi, None, None] + t0[..., None] + d)[keep]
+    qd, qdd, qddd = profile_jets(plan, machine, rows, v[keep], acc[keep], jk[keep])
+    return t, qd, qdd, qddd, rows
+
+
+def analyse(job: Job, rate_hz: float | None = None, motors: bool = True, margin: float | None = None,
             progress: Progress | None = None) -> Analysis:
-    """Sample the plan, compute the loads along it and the feasibility verdict."""
-    from .dynamics import DEFAULT_MARGIN, check_feasibility, inverse_dynamics, validate_for_dynamics
+    """Sample the plan (at ``default_rate_hz`` unless given), then one pass over the samples in
+    blocks and one over the profile's knots: the load statistics, the verdict and the plotted
+    envelopes, without holding the loads of every sample."""
+    from .dynamics import (DEFAULT_MARGIN, LoadStats, check_feasibility, gantry_matrices, inverse_dynamics,
+                           motor_top_speed, validate_for_dynamics)
+    from .report.envelope import Envelope
     from .trajectory import sample
 
     progress = progress or null_progress()
     margin = DEFAULT_MARGIN if margin is None else margin
-    validate_for_dynamics(job.machine, motors=motors)
+    machine, plan = job.machine, job.plan
+    validate_for_dynamics(machine, motors=motors)
+    rate_hz = default_rate_hz(plan) if rate_hz is None else rate_hz
     timings = {}
     t0 = time.perf_counter()
     progress.stage("sampling trajectory")
-    traj = job.trajectory if (job.trajectory is not None and job.trajectory.rate_hz == rate_hz) else sample(job.plan, job.machine, rate_hz)
+    traj = job.trajectory if (job.trajectory is not None and job.trajectory.rate_hz == rate_hz) else sample(plan, machine, rate_hz)
     timings["sample"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    progress.stage("inverse dynamics")
-    loads = inverse_dynamics(job.machine, traj.t, traj.qd, traj.qdd, traj.qddd, motors=motors)
-    timings["dynamics"] = time.perf_counter() - t0
-    feas = None
+
+    n = len(traj)
+    T = float(traj.t[-1]) if n else 0.0
+    G = gantry_matrices(machine)[2]
+    stats = LoadStats()
+    verdict = MoveVerdict(len(plan)) if motors else None
+    series = {f: Envelope(0.0, T, PLOT_COLUMNS, 3) for f in SERIES if motors or f in ("force_N", "power_mech_W")}
+    by_speed = None
     if motors:
-        t0 = time.perf_counter()
-        progress.stage("feasibility")
-        feas = check_feasibility(job.machine, loads, traj.move, margin)
-        timings["feasibility"] = time.perf_counter() - t0
+        by_speed = []
+        for k, ax in enumerate(machine.axes):
+            r = ax.transmission.radius_m
+            top = max(ax.v_max_mm_s / 1e3, motor_top_speed(machine, k, margin)) / r
+            by_speed.append(Envelope(0.0, 1.1 * top, SPEED_COLUMNS, 1))
+    busy = np.zeros(3)
+
+    def take(loads, rows, integrate):
+        stats.add(loads, integrate=integrate)
+        for f, env in series.items():
+            env.add(loads.t, getattr(loads, f))
+        np.maximum(busy, np.abs(loads.force_N - G[None, :]).max(axis=0, initial=0.0), out=busy)
+        if motors:
+            verdict.add(check_feasibility(machine, loads, rows, margin), rows, loads.t)
+            for k, env in enumerate(by_speed):
+                env.add(np.abs(loads.omega_rad_s[:, k]), np.abs(loads.torque_Nm[:, k]))
+
+    t0 = time.perf_counter()
+    progress.stage("inverse dynamics", total=n)
+    for s0 in range(0, n, BLOCK_SAMPLES):
+        s1 = min(n, s0 + BLOCK_SAMPLES)
+        take(inverse_dynamics(machine, traj.t[s0:s1], traj.qd[s0:s1], traj.qdd[s0:s1], traj.qddd[s0:s1],
+                              motors=motors), traj.move[s0:s1], True)
+        progress.set(s1)
+    timings["dynamics"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    progress.stage("loads at the knots", total=len(plan))
+    for lo in range(0, len(plan), KNOT_BLOCK_MOVES):
+        hi = min(len(plan), lo + KNOT_BLOCK_MOVES)
+        t, qd, qdd, qddd, rows = knot_jets(plan, machine, lo, hi)
+        take(inverse_dynamics(machine, t, qd, qdd, qddd, motors=motors), rows, False)
+        progress.set(hi)
+    timings["knots"] = time.perf_counter() - t0
     progress.finish()
-    return Analysis(job, traj, loads, feas, motors, margin, timings_s=timings)
+    return Analysis(job, traj, motors, margin, stats, verdict, series, by_speed, busy, timings_s=timings)
 
 
-def dynamics_columns(a: Analysis) -> tuple[list[str], list[np.ndarray]]:
+def dynamics_header(a: Analysis) -> list[str]:
     """The dynamics.csv columns, with units: t, q, q', q'' (mm), force and mechanical power, and
-    with motors torque, current, voltage and electrical power."""
-    tr, L = a.trajectory, a.loads
-    names, cols = ["t_s"], [tr.t]
-    for key, arr, scale, unit in (("q", tr.q, 1e3, "mm"), ("qd", tr.qd, 1e3, "mm_s"), ("qdd", tr.qdd, 1e3, "mm_s2")):
-        for k in range(3):
-            names.append(f"{key}{k + 1}_{unit}")
-            cols.append(arr[:, k] * scale)
-    for key, arr, unit in (("F", L.force_N, "N"), ("P", L.power_mech_W, "W")):
-        for k in range(3):
-            names.append(f"{key}{k + 1}_{unit}")
-            cols.append(arr[:, k])
-    if L.motors:
-        for key, arr, unit in (("tau", L.torque_Nm, "Nm"), ("i", L.current_A, "A"), ("V", L.voltage_V, "V"),
-                               ("Pe", L.power_elec_W, "W")):
-            for k in range(3):
-                names.append(f"{key}{k + 1}_{unit}")
-                cols.append(arr[:, k])
-    return names, cols
+    with motors torque, current, voltage and electrical power (a contract)."""
+    names = ["t_s"]
+    for key, unit in (("q", "mm"), ("qd", "mm_s"), ("qdd", "mm_s2"), ("F", "N"), ("P", "W")) + (
+            (("tau", "Nm"), ("i", "A"), ("V", "V"), ("Pe", "W")) if a.motors else ()):
+        names += [f"{key}{k + 1}_{unit}" for k in range(3)]
+    return names
+
+
+def dynamics_block(a: Analysis, s0: int, s1: int) -> list[np.ndarray]:
+    """The columns of dynamics_header for samples s0 .. s1 - 1 (loads recomputed)."""
+    tr, L = a.trajectory, a.loads(s0, s1)
+    cols = [tr.t[s0:s1]]
+    for arr in (tr.q, tr.qd, tr.qdd):
+        cols += [arr[s0:s1, k] * 1e3 for k in range(3)]
+    fields = ("force_N", "power_mech_W") + (("torque_Nm", "current_A", "voltage_V", "power_elec_W") if a.motors else ())
+    for f in fields:
+        arr = getattr(L, f)
+        cols += [arr[:, k] for k in range(3)]
+    return cols
 
 
 def write_dynamics(a: Analysis, path: str, fmt: str = "csv") -> None:
-    from .outputs import write_bytes_atomic
+    """dynamics.csv (fixed decimals per unit, CSV_DECIMALS, trailing zeros dropped) or .npz,
+    a block of samples at a time."""
+    from .csvformat import write_rows
+    from .outputs import write_with
 
-    names, cols = dynamics_columns(a)
+    names = dynamics_header(a)
+    n = len(a.trajectory)
     if fmt == "npz":
-        import io
-
-        buf = io.BytesIO()
-        np.savez(buf, **dict(zip(names, cols)))
-        write_bytes_atomic(path, buf.getvalue())
+        full = [np.empty(n) for _ in names]
+        for s0 in range(0, n, BLOCK_SAMPLES):
+            for dst, col in zip(full, dynamics_block(a, s0, min(n, s0 + BLOCK_SAMPLES))):
+                dst[s0:s0 + len(col)] = col
+        write_with(path, lambda fh: np.savez(fh, **dict(zip(names, full))))
         return
-    import io
+    decimals = [CSV_DECIMALS[name.split("_", 1)[1]] for name in names]
 
-    buf = io.StringIO()
-    data = np.column_stack(cols) if len(cols[0]) else np.zeros((0, len(names)))
-    np.savetxt(buf, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
-    write_bytes_atomic(path, buf.getvalue().encode())
+    def write(fh):
+        fh.write((",".join(names) + "\n").encode())
+        for s0 in range(0, n, BLOCK_SAMPLES):
+            write_rows(fh, dynamics_block(a, s0, min(n, s0 + BLOCK_SAMPLES)), decimals, trim_zeros=True)
+
+    write_with(path, write)
 
 
 def report_summary(a: Analysis) -> dict:
@@ -229,7 +382,7 @@ def report_summary(a: Analysis) -> dict:
         "motors": a.motors,
         "margin": a.margin,
     }
-    if a.feasibility is not None:
+    if a.verdict is not None:
         bad = a.infeasible_moves()
         s["feasible"] = not bad
         s["infeasible_moves"] = len(bad)
@@ -239,19 +392,27 @@ def report_summary(a: Analysis) -> dict:
 
 
 def report_files(a: Analysis, fmt: str = "csv") -> list[tuple[str, object]]:
-    """Every file of the report's OUTDIR: report.html, dynamics.csv (or .npz), summary.json and
-    the plan's own moves.csv and plan.csv."""
+    """Every file of the report's OUTDIR: the plan's own moves.csv and plan.csv, dynamics.csv
+    (or .npz), report.html and summary.json, written in that order; the last holds the time
+    each of the others took (timings_s: dynamics_file, figures)."""
     from .job import moves_csv, plan_csv
-    from .outputs import json_text
+    from .outputs import json_text, write_text_atomic
     from .report.page import render_html
 
     if fmt not in ("csv", "npz"):
         raise InputError(f"unknown dynamics format '{fmt}' (csv or npz)")
-    s = report_summary(a)
+
+    def timed(key, write):
+        def run(path):
+            t0 = time.perf_counter()
+            write(str(path))
+            a.timings_s[key] = time.perf_counter() - t0
+        return run
+
     return [
         ("moves.csv", moves_csv(a.job.moves)),
         ("plan.csv", plan_csv(a.job.plan)),
-        (f"dynamics.{fmt}", lambda path: write_dynamics(a, str(path), fmt)),
-        ("report.html", render_html(a, s)),
-        ("summary.json", json_text(s)),
+        (f"dynamics.{fmt}", timed("dynamics_file", lambda path: write_dynamics(a, path, fmt))),
+        ("report.html", timed("figures", lambda path: write_text_atomic(path, render_html(a, report_summary(a))))),
+        ("summary.json", lambda path: write_text_atomic(path, json_text(report_summary(a)))),
     ]

@@ -204,8 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reader_options(p)
     _add_plan_options(p)
     d = p.add_argument_group("dynamics")
-    d.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ",
-                   help="trajectory sample rate for the dynamics (default 1000 Hz)")
+    d.add_argument("--rate", type=_positive, default=None, metavar="HZ",
+                   help="sample rate of dynamics.csv and the energy integrals (default: 2 samples per "
+                        "blend half-width, 400 Hz at the default 5 ms, at most 1000 Hz; peaks and the "
+                        "verdict are exact at any rate)")
     d.add_argument("--format", choices=["csv", "npz"], default="csv", help="dynamics file format (default csv)")
     d.add_argument("--no-motors", action="store_true",
                    help="the paper's mechanical model only (forces and mechanical power, no verdict)")
@@ -242,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motor", choices=["auto", "servo", "stepper", "dynamics"], default="auto",
                    help="axis model: the machine file's motor kinds (auto), or one for all axes; "
                         "dynamics = the bond-graph model of the motor kind")
+    p.add_argument("--sync-timeout", type=float, default=None, metavar="PERIODS",
+                   help="in Operation enabled, no SYNC for this many communication cycle periods "
+                        "(0x1006, set by the streamer in real time) is a communication error: EMCY "
+                        "0x8100 and the 0x6007 reaction, fault by default (default 5; 0 = off)")
 
     p = sub.add_parser("stream", help="stream a plan to CiA 402 drives over CAN",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -459,7 +465,8 @@ def cmd_drive_sim(args) -> int:
     print(f"drives {','.join(map(str, args.nodes))} ({args.motor}) on {args.interface or 'default'}:"
           f"{args.channel or 'default'}, at home {home} mm; Ctrl-C stops", file=sys.stderr, flush=True)
     try:
-        run_drive_sim(bus, args.nodes, m, args.motor, stop, initial_mm=home[: len(args.nodes)])
+        run_drive_sim(bus, args.nodes, m, args.motor, stop, initial_mm=home[: len(args.nodes)],
+                      sync_timeout_periods=args.sync_timeout)
     finally:
         bus.shutdown()
     print("drives stopped", file=sys.stderr)
@@ -492,7 +499,8 @@ def cmd_stream(args) -> int:
                          nodes=args.nodes, following_error_mm=args.following_error, bitrate=args.bitrate,
                          stop_event=stop, channel_name=args.channel,
                          feedback_timeout_s=args.feedback_timeout, heartbeat_timeout_s=args.heartbeat_timeout,
-                         sdo_timeout_s=args.sdo_timeout, state_timeout_s=args.state_timeout)
+                         sdo_timeout_s=args.sdo_timeout, state_timeout_s=args.state_timeout,
+                         progress=_progress(args))
     except StreamError as e:
         print(f"{PROG}: stream refused: {e}", file=sys.stderr)
         return 1

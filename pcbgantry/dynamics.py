@@ -15,6 +15,9 @@ Everything numeric here is read off the bond graph (pcbgantry.bondgraph), not ty
   linear model (augmented-matrix exponential, once per step size), a PID position loop for the
   servo, and an open-loop stepper that loses steps when its load asks more than the pull-out
   torque (the rotor's nonlinear detent torque is an input held over each sub-step).
+- ``transmission_factor``: the transmission's efficiency eta as a loss that follows the power's
+  direction (the motor gives F / eta driving, F eta back-driven), outside the linear graph like
+  Coulomb friction; eta = 1 is the graph's lossless TF.
 - ``check_feasibility``, ``motor_accel_limit``, ``axis_limits_from_motors``,
   ``path_limits_from_motors``: required torque against available torque with a margin.
 
@@ -46,20 +49,10 @@ from .machine import Machine
 from .motors import available_torque
 
 # ------------------------------------------------------------------------------------------------
-# Parameters the machine does not carry yet (proposed Machine fields, see the module report)
+# Numerical settings (the physical parameters are all in the machine file)
 
 DEFAULT_MARGIN = 0.6  # required torque <= margin * available torque
-DEFAULT_BELT_STIFFNESS_N_M = 1.0e5  # GT2 6 mm belt span (proposed Transmission.stiffness_N_m)
-DEFAULT_SCREW_STIFFNESS_N_M = 1.0e7  # T8 screw and nut, axial (proposed Transmission.stiffness_N_m)
-SERVO_BANDWIDTH_HZ = 20.0  # position-loop natural frequency (proposed Motor.position_loop_hz)
-SERVO_DAMPING = 1.0  # position-loop damping ratio (proposed Motor.position_loop_damping)
-SERVO_INTEGRAL_FRACTION = 0.1  # K_i = fraction * K_p * omega_n (proposed Motor.position_loop_ki)
-SERVO_CURRENT_LOOP_HZ = 500.0  # PI current loop bandwidth (proposed Motor.current_loop_hz)
 SERVO_SUBSTEPS = 10  # current-loop updates per control period (10 kHz at a 1 ms cycle)
-STEPPER_EMF_DAMPING = 0.1  # fraction of the back-emf current K_m omega / R the chopper lets
-#   through: the electrical damping of a real driver (an ideal current source has none and the
-#   rotor then rings undamped on its detent spring). Proposed Motor.driver_damping.
-SERVO_FOLLOWING_ERROR_M = 2.0e-3  # statusword bit 13 above this (proposed Motor.following_error_mm)
 STEPPER_SUBSTEPS = 10  # sub-steps per control period for the stepper's nonlinear torque
 
 AXIS_NAMES = ("X", "Y", "Z")
@@ -191,7 +184,7 @@ def axis_graph(machine: Machine, i: int, motor: str | bool = False, compliance: 
         G.connect(rot, R(f"b{n}", b), name=f"bearing{n}")
         G.connect(rot, TF(f"TF{n}", r), name=f"tf_in{n}")
         if compliance:
-            k_s = DEFAULT_BELT_STIFFNESS_N_M if tr.kind == "belt" else DEFAULT_SCREW_STIFFNESS_N_M
+            k_s = tr.stiffness_N_m
             cs = _sym(f"c{n}")
             values[cs] = 1.0 / k_s
             j0 = ZeroJunction(f"0_belt{n}")
@@ -349,32 +342,74 @@ class Loads:
 
     def summary(self) -> list[dict[str, float]]:
         """Per axis: peaks, RMS (time-weighted) and energies (trapezoid, signed and absolute)."""
-        t = self.t
-        T = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+        return LoadStats().add(self).summary()
 
-        def integ(y):
-            return np.trapezoid(y, t, axis=0) if len(t) > 1 else np.zeros(y.shape[1])
 
-        def rms(y):
-            return np.sqrt(integ(y * y) / T) if T > 0 else np.sqrt(np.mean(y * y, axis=0))
+class LoadStats:
+    """Peaks, RMS and energies of loads given a block of samples at a time (consecutive blocks
+    of one trajectory, in time order): peaks are maxima of |y|, and the trapezoid integrals
+    of y, |y| and y^2 are summed block by block, the interval between two blocks bridged from
+    the previous block's last sample, so the result equals one pass over all samples."""
 
-        def peak(y):
-            return np.abs(y).max(axis=0) if len(y) else np.zeros(3)
+    # (summary key, Loads field, statistic, needs motors), in the summary's order
+    STATS = (
+        ("peak_force_N", "force_N", "peak", False), ("rms_force_N", "force_N", "rms", False),
+        ("peak_power_W", "power_mech_W", "peak", False), ("energy_mech_J", "power_mech_W", "energy", False),
+        ("energy_mech_abs_J", "power_mech_W", "energy_abs", False),
+        ("peak_torque_Nm", "torque_Nm", "peak", True), ("rms_torque_Nm", "torque_Nm", "rms", True),
+        ("peak_current_A", "current_A", "peak", True), ("rms_current_A", "current_A", "rms", True),
+        ("peak_voltage_V", "voltage_V", "peak", True), ("peak_speed_rad_s", "omega_rad_s", "peak", True),
+        ("peak_power_elec_W", "power_elec_W", "peak", True), ("energy_elec_J", "power_elec_W", "energy", True),
+        ("energy_elec_abs_J", "power_elec_W", "energy_abs", True), ("copper_loss_J", "copper_loss_W", "energy", True),
+    )
+    INTEGRAND = {"rms": lambda y: y * y, "energy": lambda y: y, "energy_abs": np.abs}
 
-        out: dict[str, np.ndarray] = {
-            "peak_force_N": peak(self.force_N), "rms_force_N": rms(self.force_N),
-            "peak_power_W": peak(self.power_mech_W),
-            "energy_mech_J": integ(self.power_mech_W), "energy_mech_abs_J": integ(np.abs(self.power_mech_W)),
-        }
-        if self.motors:
-            out.update({
-                "peak_torque_Nm": peak(self.torque_Nm), "rms_torque_Nm": rms(self.torque_Nm),
-                "peak_current_A": peak(self.current_A), "rms_current_A": rms(self.current_A),
-                "peak_voltage_V": peak(self.voltage_V), "peak_speed_rad_s": peak(self.omega_rad_s),
-                "peak_power_elec_W": peak(self.power_elec_W),
-                "energy_elec_J": integ(self.power_elec_W), "energy_elec_abs_J": integ(np.abs(self.power_elec_W)),
-                "copper_loss_J": integ(self.copper_loss_W),
-            })
+    def __init__(self):
+        self.value: dict[str, np.ndarray] = {}  # per key: running peak or integral, (3,)
+        self.last: dict[str, np.ndarray] = {}  # per integral: the previous block's last integrand
+        self.t_first = self.t_last = None
+        self.axes, self.motor_kinds, self.motors = AXIS_NAMES, ("none",) * 3, False
+
+    def add(self, loads: Loads, integrate: bool = True) -> "LoadStats":
+        """Take a block of samples; ``integrate=False``: extra samples off the time grid (the
+        profile's knots), for the peaks only."""
+        self.axes, self.motor_kinds, self.motors = loads.axes, loads.motor_kinds, loads.motors
+        t = loads.t
+        if not len(t):
+            return self
+        for key, field, stat, motor in self.STATS:
+            if motor and not loads.motors:
+                continue
+            y = getattr(loads, field)
+            if stat == "peak":
+                p = np.abs(y).max(axis=0)
+                self.value[key] = np.maximum(self.value[key], p) if key in self.value else p
+                continue
+            if not integrate:
+                continue
+            y = self.INTEGRAND[stat](y)
+            total = np.trapezoid(y, t, axis=0) if len(t) > 1 else np.zeros(y.shape[1])
+            if key in self.last:
+                total += 0.5 * (self.last[key] + y[0]) * (t[0] - self.t_last)
+            self.value[key] = self.value.get(key, 0.0) + total
+            self.last[key] = y[-1].copy()
+        if integrate:
+            self.t_first = t[0] if self.t_first is None else self.t_first
+            self.t_last = t[-1]
+        return self
+
+    def summary(self) -> list[dict[str, float]]:
+        """Per axis: peaks, RMS (time-weighted: the root of the integral of y^2 over the span;
+        a single sample's is its magnitude) and energies (signed and absolute)."""
+        T = float(self.t_last - self.t_first) if self.t_first is not None else 0.0
+        out: dict[str, np.ndarray] = {}
+        for key, field, stat, motor in self.STATS:
+            if motor and not self.motors:
+                continue
+            v = self.value.get(key, np.zeros(3))
+            if stat == "rms":
+                v = np.sqrt(v / T) if T > 0 else self.value.get("peak" + key[3:], np.zeros(3))
+            out[key] = v
         return [dict(axis=self.axes[k], motor=self.motor_kinds[k], **{key: float(v[k]) for key, v in out.items()})
                 for k in range(3)]
 
@@ -481,6 +516,43 @@ def _evaluate(tab: np.ndarray, qd: np.ndarray, qdd: np.ndarray, qddd: np.ndarray
             cu *= i_
 
 
+def transmission_factor(eta: float, force, qd) -> np.ndarray:
+    """F_motor / F at the TF for transmission efficiency eta: 1 / eta where the motor drives the
+    carriage (F q' >= 0: power flows to the load, the loss is taken from the motor), eta where the
+    load back-drives it (F q' < 0: the loss is taken from the power coming back). The loss
+    |F q'| (1/eta - 1) or |F q'| (1 - eta) is never negative (a dissipation, like an R), and
+    eta = 1 is the lossless TF of the graph. At rest (q' = 0) the motor drives (holds)."""
+    return np.where(np.asarray(force) * np.asarray(qd) < 0, eta, 1.0 / eta)
+
+
+def _transmission_loss(machine: Machine, motors, tab: np.ndarray, out: np.ndarray, qd, qdd, qddd) -> None:
+    """Add the transmission loss (Transmission.efficiency) to the motor-side outputs in ``out``.
+
+    The loss depends on the sign of the power through the TF, so it stays outside the linear
+    graph (as Coulomb friction does): the torque at the TF's rotor side is r F k instead of r F
+    (k = transmission_factor), so tau, i = tau / k_t and V = R i + L di/dt + k_e omega gain
+    r F (k - 1), that over k_t, and R and L times that current (dF/dt = V q2 + M q3, q2 and q3
+    the acceleration and jerk, from the graph's force row; k is constant between sign changes)."""
+    nk = tab.shape[1]
+    for a, ax in enumerate(machine.axes):
+        eta = ax.transmission.efficiency
+        if eta == 1.0:
+            continue
+        ad = axis_dynamics(machine, a, motors)
+        F = out[0, a]
+        extra = transmission_factor(eta, F, qd[:, a]) - 1.0
+        extra *= ad.r / ad.k_t  # the current the loss needs per newton at the carriage
+        di = extra * F
+        ddi = extra * (tab[a, 0, 0] * qdd[:, a] + tab[a, 0, 1] * qddd[:, a])
+        L = ad.axis.values[_sym(f"L{a + 1}")]
+        out[1, a] += ad.k_t * di
+        out[2, a] += di
+        out[3, a] += ad.R_w * di + L * ddi
+        np.multiply(out[3, a], out[2, a], out=out[nk + 1, a])
+        np.multiply(out[2, a], out[2, a], out=out[nk + 2, a])
+        out[nk + 2, a] *= ad.R_w
+
+
 def inverse_dynamics(machine: Machine, t, qd, qdd, qddd=None, motors: bool | str = True) -> Loads:
     """Loads along a sampled trajectory (arrays (n, 3) in SI; t (n,)).
 
@@ -501,6 +573,8 @@ def inverse_dynamics(machine: Machine, t, qd, qdd, qddd=None, motors: bool | str
     nk = tab.shape[1]
     out = np.empty((nk + (3 if with_motors else 1), 3, n))
     _evaluate(tab, qd, qdd, qddd, out, Rw, weights)
+    if with_motors:
+        _transmission_loss(machine, motors, tab, out, qd, qdd, qddd)
     # (n, 3) views of the (output, axis, sample) block: each axis's samples stay contiguous
     loads = Loads(t, qd, out[0].T, out[nk].T, motor_kinds=kinds)
     if with_motors:
@@ -748,6 +822,7 @@ class _Bank:
         self.Co = np.stack([pm.Cy.get("omega", np.zeros(self.ns)) for pm in self.pms])
         self.Do = np.stack([pad(pm.Dy.get("omega", np.zeros(self.nu))) for pm in self.pms])
         self.i_rated = np.array([machine.axes[i].motor.rated_current_A for i in self.axes])
+        self.following_error_m = np.array([machine.axes[i].motor.following_error_mm / 1e3 for i in self.axes])
         self.v_supply = np.array([machine.axes[i].motor.supply_voltage_V for i in self.axes])
         self.Di = np.stack([pad(pm.Dy.get("current", np.zeros(self.nu))) for pm in self.pms])
         ads = [pm.ad for pm in self.pms]
@@ -773,13 +848,14 @@ class _Bank:
         # c2 s^3 + (c1 + kd) s^2 + kp s + ki = c2 (s + w)^3 places three poles at -w.
         c1 = np.array([_coef(ad.rows["current"], 1) for ad in self.ads])
         c2 = np.array([_coef(ad.rows["current"], 2) for ad in self.ads])
-        w = 2 * math.pi * g.get("bandwidth_hz", SERVO_BANDWIDTH_HZ)
+        motors = [self.machine.axes[i].motor for i in self.axes]
+        w = 2 * math.pi * np.asarray(g.get("bandwidth_hz", [mo.position_loop_hz for mo in motors]), dtype=float)
         kp = np.asarray(g.get("kp", 3 * c2 * w * w), dtype=float) * np.ones(self.k)
         kd = np.asarray(g.get("kd", np.maximum(3 * c2 * w - c1, 0.0)), dtype=float) * np.ones(self.k)
         ki = np.asarray(g.get("ki", c2 * w ** 3), dtype=float) * np.ones(self.k)
         # current loop: L di/dt + R i = V - k_e omega; PI with its zero on the winding pole
         # (kpi = L wc, kii = R wc) gives a first-order current response at wc; k_e omega fed forward
-        wc = 2 * math.pi * g.get("current_loop_hz", SERVO_CURRENT_LOOP_HZ)
+        wc = 2 * math.pi * np.asarray(g.get("current_loop_hz", [mo.current_loop_hz for mo in motors]), dtype=float)
         Lw = np.array([ad.axis.values[_sym(f"L{ad.axis.index + 1}")] for ad in self.ads], dtype=float)
         Rw = np.array([ad.R_w for ad in self.ads])
         ke = np.array([ad.k_t for ad in self.ads])
@@ -869,7 +945,7 @@ class _Bank:
         ns, nu = len(s), len(u)
         r, Nr, mu, th0 = float(self.r[a]), float(self.Nr[a]), float(self.micro[a]), float(self.theta0[a])
         Rw, Lw, Km, Vs, Ir = (float(x[a]) for x in (self.R_w, self.L_w, self.k_m, self.V_s, self.I_r))
-        damp = STEPPER_EMF_DAMPING * Km / Rw
+        damp = self.machine.axes[self.axes[a]].motor.driver_damping * Km / Rw
         dj = self.drive_j[a]
         cj = [j for (ax, j) in self.coul_j if ax == a]
         fc = float(self.coul_mag[a])
@@ -956,7 +1032,7 @@ class _Bank:
                 self._set_coulomb(self._velocity())
                 self._advance()
             self.prev_vref, self.prev_aref = vref, aref
-            self.fault |= np.abs(target - self.s[:, -1]) > SERVO_FOLLOWING_ERROR_M
+            self.fault |= np.abs(target - self.s[:, -1]) > self.following_error_m
         else:  # stepper: field angle ramps to the (microstep-quantised) target over the sub-steps
             th_new = np.round((target / self.r - self.theta0) / self.micro) * self.micro + self.theta0
             for a in range(self.k):
@@ -1006,6 +1082,7 @@ class _ServoAxis:
         g = bank.gains
         self.ns, self.nu, self.N = bank.ns, bank.nu, bank.substeps
         self.dt, self.h = bank.dt, bank.h
+        self.following_error_m = float(bank.following_error_m[a])
         tl = lambda x: tuple(float(v) for v in x)  # noqa: E731
         self.Cv, self.Dv, self.Ct, self.Dt = tl(bank.Cv[a]), tl(bank.Dv[a]), tl(bank.Ct[a]), tl(bank.Dt[a])
         self.Ci, self.Di, self.Co, self.Do = tl(bank.Ci[a]), tl(bank.Di[a]), tl(bank.Co[a]), tl(bank.Do[a])
@@ -1093,7 +1170,7 @@ class _ServoAxis:
                 s = [_dot(p, s) + _dot(g_, u) for p, g_ in zip(Phi, G1)]
             self.s = s
         self.pv, self.pt = vref, T
-        self.fault = self.fault or abs(T - self.s[-1]) > SERVO_FOLLOWING_ERROR_M
+        self.fault = self.fault or abs(T - self.s[-1]) > self.following_error_m
 
     # -- whole trajectories ----------------------------------------------------------------
     # X = (s, ii, I, pt, pv, u); one unsaturated period is X+ = A X + B r with
@@ -1215,7 +1292,7 @@ class _ServoAxis:
             ok = j if j == w else j - j % nb  # periods taken from the map: whole blocks
             if ok:
                 Y[k:k + ok] = forced[:, nX + nb * nc:].reshape(nblk * nb, 4)[:ok]
-                pos_err = np.abs(targets[k:k + ok] - Y[k:k + ok, 0]) > SERVO_FOLLOWING_ERROR_M
+                pos_err = np.abs(targets[k:k + ok] - Y[k:k + ok, 0]) > self.following_error_m
                 F[k:k + ok] = np.logical_or.accumulate(pos_err) | self.fault
                 self.fault = bool(F[k + ok - 1])
             self._unpack(x if ok == w else starts[ok // nb])
@@ -1247,7 +1324,7 @@ class _StepperAxis:
         # so min(..., I_r) = I_r exactly: the square root is skipped there (margin 1e-9)
         qa, qb, qc = Km * Km + X * X, 2 * Rw * Ir * Km, (Rw * Ir) ** 2 - Vs * Vs
         self.w_cap = (0.0 if qc >= 0 else (-qb + math.sqrt(qb * qb - 4 * qa * qc)) / (2 * qa)) * (1 - 1e-9)
-        self.damp = STEPPER_EMF_DAMPING * Km / Rw
+        self.damp = mo.driver_damping * Km / Rw
         self.N = bank.substeps
         dj = bank.drive_j[a]
         cj = [j for (ax, j) in bank.coul_j if ax == a]
@@ -1569,8 +1646,13 @@ def motor_accel_limit(machine: Machine, axis: int, speed_m_s, margin: float = DE
     row = ad.rows["torque"]
     v = np.abs(np.asarray(speed_m_s, dtype=float))
     T = available_torque(machine.axes[axis].motor, v / ad.r)
-    need = np.abs(_coef(row, 1)) * v + abs(ad.const(row)) + abs(ad.coulomb_coef(row))
-    return np.maximum((margin * T - need) / _coef(row, 2), 0.0)
+    # accelerating, the motor drives: the carriage's share r F of the torque row grows by
+    # 1 / eta (transmission_factor); the rotor's own J and b terms do not
+    lossy = 1.0 / machine.axes[axis].transmission.efficiency - 1.0
+    tau_v = _coef(row, 1) + lossy * ad.r * ad.V
+    tau_a = _coef(row, 2) + lossy * ad.r * ad.M
+    need = np.abs(tau_v) * v + (abs(ad.const(row)) + abs(ad.coulomb_coef(row))) * (1.0 + lossy)
+    return np.maximum((margin * T - need) / tau_a, 0.0)
 
 
 def motor_top_speed(machine: Machine, axis: int, margin: float = DEFAULT_MARGIN) -> float:

@@ -18,6 +18,7 @@ from .errors import InputError
 from .machine import Machine, to_json_dict
 from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
 from .movetable import KIND_NAMES, Moves
+from .parallel import Pending
 from .progress import Progress, null_progress
 
 PLAN_FORMAT = "pcbgantry-plan/1"
@@ -54,6 +55,7 @@ class LayerJob:
     travel: dict = field(default_factory=dict)
     first_move: int = 0
     n_moves: int = 0
+    measuring: Pending | None = field(default=None, repr=False)  # stats still being measured
 
 
 @dataclass
@@ -96,7 +98,7 @@ def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimat
 
     t = machine.tool
     if op == "print":
-        return print_paths(layer, t.pen_width_mm, coverage=COVERAGE_MODES[coverage])
+        return print_paths(layer, t.pen_width_mm, coverage=COVERAGE_MODES[coverage], defer_coverage=True)
     if op == "isolate":
         return isolation_paths(layer, t.isolation_tool_diameter_mm, t.isolation_passes, t.isolation_overlap)
     if op == "drill":
@@ -152,6 +154,11 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         t0 = time.perf_counter()
         progress.stage(f"toolpaths {op}")
         tp = _toolpaths(layer, op, machine, options.coverage)
+        # the coverage estimate feeds only the summary: it runs on another core meanwhile
+        measuring = None
+        if tp.measure is not None:
+            import_for_figures()
+            measuring = Pending(tp.measure)
         t1 = time.perf_counter()
         placed = [replace(p, coords=pl.apply(p.coords)) for p in tp.paths]
         progress.stage(f"ordering {len(placed)} paths")
@@ -167,6 +174,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
             pos = tuple(ordered[-1].coords[-1])
         jobs.append(LayerJob(layer, op, pl, len(ordered), dict(tp.stats), dict(travel)))
         parts.append(mv)
+        jobs[-1].measuring = measuring
     for prog in programs:
         pl = compute_placement(bounds, machine, options.origin, options.offset, bool(options.mirror))
         t0 = time.perf_counter()
@@ -212,6 +220,10 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     plan = plan_moves(moves, machine, profile=options.profile, blend_s=options.blend_s,
                       jerk_mm_s3=options.jerk_mm_s3, junction_deviation_mm=options.junction_deviation_mm)
     timings["plan"] = time.perf_counter() - t0
+    for lj in jobs:
+        if lj.measuring is not None:
+            lj.stats.update(lj.measuring.result())
+            lj.measuring = None
     job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings)
     if options.limit_by_motors:
         from .dynamics import DEFAULT_MARGIN, validate_for_dynamics
@@ -237,20 +249,20 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
 # Outputs
 
 
-def moves_csv(moves: Moves) -> str:
+def moves_csv(moves: Moves) -> bytes:
     """moves.csv: index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source."""
-    from .outputs import csv_text
+    from .csvformat import Labels, csv_bytes
 
     n = len(moves)
-    names = np.array(KIND_NAMES)[moves.kind]
-    src = np.array(moves.sources, dtype=object)[moves.source] if moves.sources else np.full(n, "", object)
-    cols = [np.arange(n), names, *moves.start.T, *moves.end.T, moves.feed, src]
-    return csv_text(MOVES_COLUMNS, cols, ["%d", None] + ["%.6f"] * 6 + ["%.6g", None])
+    src = Labels(moves.sources, moves.source) if moves.sources else Labels([""], np.zeros(n, np.int64))
+    cols = [np.arange(n), Labels(KIND_NAMES, moves.kind), *moves.start.T, *moves.end.T, moves.feed, src]
+    # mm to the nanometre, trailing zeros dropped
+    return csv_bytes(MOVES_COLUMNS, cols, [0, None] + [6] * 7 + [None], trim_zeros=True)
 
 
-def plan_csv(plan) -> str:
+def plan_csv(plan) -> bytes:
     """plan.csv: one row per timed move (index,kind,t_start_s,duration_s,length_mm,...)."""
-    return plan.csv_text()
+    return plan.csv_bytes()
 
 
 def _lengths_by_kind(moves: Moves) -> dict:
@@ -301,7 +313,7 @@ def summary(job: Job) -> dict:
         copper = sum(c.get("copper_mm2", 0.0) for c in cov)
         s["coverage"] = {
             "coverage": sum(c["coverage"] * c.get("copper_mm2", 0.0) for c in cov) / copper if copper else 0.0,
-            "spill": sum(c.get("spill", 0.0) * c.get("copper_mm2", 0.0) for c in cov) / copper if copper else 0.0,
+            "spill": sum(c.get("spill_fraction", 0.0) * c.get("copper_mm2", 0.0) for c in cov) / copper if copper else 0.0,
             "n_narrow_skipped": int(sum(c.get("n_narrow_skipped", 0) for c in cov)),
         }
     if job.plan is not None:
@@ -319,11 +331,20 @@ def showcase_move(plan) -> int:
     """The move whose profile profile.png shows: the longest one that accelerates and decelerates
     (so the paper's three regions are there), else the longest."""
     L = np.asarray(plan.length)
-    durs = plan.profile.phase_durations()
-    full = (durs[:, 0] > 0) & (durs[:, 4] > 0)
+    full = (plan.profile.t_accel > 0) & (plan.profile.t_decel > 0)
     if full.any():
         return int(np.flatnonzero(full)[np.argmax(L[full])])
     return int(np.argmax(L))
+
+
+def import_for_figures() -> None:
+    """Import matplotlib (with Agg) before work is forked off to draw: a child that imports it
+    itself spends most of a second on that."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.pyplot  # noqa: F401
 
 
 def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, object]]:
@@ -331,17 +352,25 @@ def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, ob
     path (large arrays are written by their own module, also atomically)."""
     from .outputs import figure_png, json_text
     from .report.preview import preview_figure
+    from .report.profile_plot import profile_figure
 
+    # the figures are drawn on other cores while the tables are formatted here
+    import_for_figures()
+    preview = Pending(lambda: figure_png(preview_figure(job)))
+    profile = None
+    if job.plan is not None and len(job.moves):
+
+        def profile_png():
+            fig = profile_figure(job.plan, showcase_move(job.plan), None)
+            return None if fig is None else figure_png(fig)
+
+        profile = Pending(profile_png)
     files: list[tuple[str, bytes | str]] = [("moves.csv", moves_csv(job.moves))]
     if job.plan is not None:
         files.append(("plan.csv", plan_csv(job.plan)))
-    files.append(("preview.png", figure_png(preview_figure(job))))
-    if job.plan is not None and len(job.moves):
-        from .report.profile_plot import profile_figure
-
-        fig = profile_figure(job.plan, showcase_move(job.plan), None)
-        if fig is not None:
-            files.append(("profile.png", figure_png(fig)))
+    files.append(("preview.png", preview.result()))
+    if profile is not None and (png := profile.result()) is not None:
+        files.append(("profile.png", png))
     if job.trajectory is not None:
         from .trajectory import save_npz, to_csv
 

@@ -45,6 +45,12 @@ class Motor:
     full_steps_per_rev: int = 200
     microsteps: int = 16
     encoder_counts_per_rev: int = 4000  # servo only: quadrature counts per motor turn
+    driver_damping: float = 0.1  # stepper: fraction of the back-emf current K_m omega / R the
+    #   chopper lets through, the electrical damping of a real driver (an ideal current source has
+    #   none and the rotor rings undamped on its detent spring)
+    position_loop_hz: float = 20.0  # servo: position-loop bandwidth (three poles at -2 pi f)
+    current_loop_hz: float = 500.0  # servo: PI current-loop bandwidth
+    following_error_mm: float = 2.0  # servo: fault (statusword bit 13) above this error
 
     @property
     def holding_torque_Nm(self) -> float:
@@ -63,7 +69,8 @@ class Transmission:
 
     kind: str = "belt"
     mm_per_rev: float = 40.0  # GT2 20-tooth: 40 mm per turn; T8 screw: 8 mm lead
-    efficiency: float = 1.0
+    efficiency: float = 1.0  # eta in (0, 1]: the motor gives F / eta driving, F eta back-driven
+    stiffness_N_m: float = 1.0e5  # axial, seen at the carriage: GT2 6 mm belt span 1e5, T8 screw and nut 1e7
 
     @property
     def radius_m(self) -> float:
@@ -147,8 +154,8 @@ class Machine:
 
 def default_machine() -> Machine:
     """The built-in default (design.md section 3)."""
-    belt = Transmission("belt", 40.0)
-    screw = Transmission("screw", 8.0)
+    belt = Transmission("belt", 40.0, stiffness_N_m=1.0e5)
+    screw = Transmission("screw", 8.0, stiffness_N_m=1.0e7)
     return Machine(
         axes=(
             Axis("X", 1.2, 2.0, 150.0, 3000.0, (0.0, 300.0), transmission=belt),
@@ -165,7 +172,7 @@ _UNIT_SUFFIXES = [
     ("_Nm_s_rad", "N m s/rad"), ("_kg_m2", "kg m^2"), ("_Nm_A", "N m/A"), ("_mm_s3", "mm/s^3"),
     ("_mm_s2", "mm/s^2"), ("_mm_s", "mm/s"), ("_Ns_m", "N s/m"), ("_m_s2", "m/s^2"),
     ("_mm_per_rev", "mm/rev"), ("_ohm", "ohm"), ("_kg", "kg"), ("_mm", "mm"), ("_A", "A"),
-    ("_H", "H"), ("_V", "V"), ("_N", "N"), ("_s", "s"),
+    ("_H", "H"), ("_V", "V"), ("_N_m", "N/m"), ("_N", "N"), ("_hz", "Hz"), ("_s", "s"),
 ]
 
 
@@ -187,12 +194,13 @@ _POSITIVE = {
     "pen_width_mm", "print_feed_mm_s", "travel_feed_mm_s", "plunge_feed_mm_s", "rotor_teeth",
     "full_steps_per_rev", "microsteps", "encoder_counts_per_rev", "isolation_tool_diameter_mm",
     "isolation_passes", "junction_deviation_mm", "chord_tolerance_mm", "gravity_m_s2",
-    "outline_tool_diameter_mm", "efficiency",
+    "outline_tool_diameter_mm", "efficiency", "stiffness_N_m", "position_loop_hz", "current_loop_hz",
+    "following_error_mm",
 }
 _NON_NEGATIVE = {
     "viscous_Ns_m", "coulomb_N", "jerk_max_mm_s3", "rotor_inertia_kg_m2", "rotor_viscous_Nm_s_rad",
     "pen_up_mm", "cut_depth_mm", "drill_depth_mm", "outline_depth_mm", "margin_mm",
-    "isolation_overlap",
+    "isolation_overlap", "driver_damping",
 }
 
 
@@ -222,6 +230,8 @@ def validate(m: Machine, path: str | None = None) -> Machine:
             raise InputError(f"{prefix}kind = {obj.kind!r}: motor kind is 'stepper' or 'servo'", path)
         if isinstance(obj, Transmission) and obj.kind not in ("belt", "screw"):
             raise InputError(f"{prefix}kind = {obj.kind!r}: transmission is 'belt' or 'screw'", path)
+        if isinstance(obj, Transmission) and obj.efficiency > 1:
+            raise InputError(f"{prefix}efficiency = {obj.efficiency}: must be in (0, 1]", path)
         if isinstance(obj, Tool) and not 0 <= obj.isolation_overlap < 1:
             raise InputError(f"{prefix}isolation_overlap = {obj.isolation_overlap}: must be in [0, 1)", path)
 

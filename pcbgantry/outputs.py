@@ -11,7 +11,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import numpy as np
 
@@ -52,32 +52,6 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
 
 def json_text(data) -> str:
     return json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n"
-
-
-def csv_text(header: Sequence[str], columns: Sequence[Sequence], formats: Sequence[str | None] | None = None) -> str:
-    """CSV from column arrays; ``formats`` gives a %-format per column (None: %.9g for numbers,
-    %s for text). Text that holds a comma or a quote is quoted. One %-format per row keeps this
-    near a microsecond a row (a csv.writer over per-cell strings was 20x slower)."""
-    fmts = list(formats) if formats is not None else [None] * len(columns)
-    cols = []
-    for col, f in zip(columns, fmts):
-        arr = np.asarray(col)
-        if arr.dtype.kind in "fiub":
-            fmts_i = f or ("%d" if arr.dtype.kind in "iub" else "%.9g")
-            cols.append(arr.tolist())
-        else:
-            fmts_i = "%s"
-            cols.append([_csv_cell(str(v)) for v in arr.tolist()])
-        fmts[len(cols) - 1] = fmts_i
-    row = ",".join(fmts)
-    head = ",".join(header) + "\n"
-    if not cols or not len(cols[0]):
-        return head
-    return head + "\n".join([row % r for r in zip(*cols)]) + "\n"
-
-
-def _csv_cell(v: str) -> str:
-    return '"' + v.replace('"', '""') + '"' if ("," in v or '"' in v or "\n" in v) else v
 
 
 def figure_png(fig) -> bytes:

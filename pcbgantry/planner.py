@@ -50,6 +50,9 @@ MODES = ("lookahead", "rest")
 
 TABLE_COLUMNS = ("index", "kind", "t_start_s", "duration_s", "length_mm", "v_entry_mm_s",
                  "v_peak_mm_s", "v_exit_mm_s", "a_mm_s2", "v_limit_mm_s", "blend_s")
+# plan.csv decimals: times to the nanosecond; lengths, speeds and accelerations to 1e-6 of their
+# unit (mm, mm/s, mm/s^2), finer than anything a re-read of the plan needs.
+TABLE_DECIMALS = {"t_start_s": 9, "duration_s": 9, "blend_s": 9}
 
 
 @dataclass
@@ -112,19 +115,20 @@ class Plan:
             "blend_s": self.blend,
         }
 
-    def csv_text(self) -> str:
-        """``table()`` as CSV text (plan.csv)."""
-        from .outputs import csv_text
+    def csv_bytes(self) -> bytes:
+        """``table()`` as CSV (plan.csv), with the decimals of ``TABLE_DECIMALS``."""
+        from .csvformat import Labels, csv_bytes
 
         cols = self.table()
-        return csv_text(TABLE_COLUMNS, [cols[c] for c in TABLE_COLUMNS],
-                        ["%d", None] + ["%.12g"] * (len(TABLE_COLUMNS) - 2))
+        cols["kind"] = Labels(KIND_NAMES, self.kind)
+        decimals = [0, None] + [TABLE_DECIMALS.get(c, 6) for c in TABLE_COLUMNS[2:]]
+        return csv_bytes(TABLE_COLUMNS, [cols[c] for c in TABLE_COLUMNS], decimals, trim_zeros=True)
 
     def to_csv(self, path) -> None:
         """Write ``table()`` as CSV (via a temporary name, then os.replace)."""
-        from .outputs import write_text_atomic
+        from .outputs import write_bytes_atomic
 
-        write_text_atomic(path, self.csv_text())
+        write_bytes_atomic(path, self.csv_bytes())
 
     def time_by_kind(self) -> dict[str, float]:
         """Planned time per move kind (s), for the kinds present."""
@@ -158,13 +162,20 @@ def axis_limits(machine):
 def project_limit(absu, limit):
     """min_i limit_i / |u_i| for rows of |u| (inf where the move uses no limited axis)."""
     absu = np.asarray(absu, dtype=float)
-    lim = np.broadcast_to(np.asarray(limit, dtype=float), absu.shape)
+    out = np.empty(len(absu))
+    _project_rows(absu.T, np.asarray(limit, dtype=float), out, np.empty(absu.T.shape))
+    return out
+
+
+def _project_rows(absu, limit, out, tmp):
+    """``project_limit`` of a block given as |u| by axis (shape (3, n)) into ``out`` (``tmp``:
+    scratch of that shape), as 1 / max_i(|u_i| / limit_i)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        # the max over the (few) columns, one column at a time (a reduce along a short axis is slow)
-        m = absu[:, 0] / lim[:, 0]
-        for i in range(1, absu.shape[1]):
-            np.maximum(m, absu[:, i] / lim[:, i], out=m)
-        return np.divide(1.0, m, out=m)
+        np.divide(absu, np.reshape(limit, (-1, 1)), out=tmp)
+        np.maximum(tmp[0], tmp[1], out=out)
+        for i in range(2, len(tmp)):
+            np.maximum(out, tmp[i], out=out)
+        return np.divide(1.0, out, out=out)
 
 
 def _blocks(n, size=None):
@@ -189,34 +200,67 @@ def junction_caps_v2(u, a, L, v_limit, kind, junction_deviation_mm):
     cos(theta) = -u_{i-1} . u_i, R = sin(theta/2) / (1 - sin(theta/2)),
     v^2 <= R delta min(a_{i-1}, a_i), and (Klipper) v^2 <= L a tan(theta/2) / 2 for each move,
     and v <= both moves' speed limits. Kind changes and DWELL rows are stops."""
+    u, a, L, v_limit = (np.asarray(x, dtype=float) for x in (u, a, L, v_limit))
     n = len(L)
     c2 = np.zeros(n + 1)
-    if n < 2:
-        return c2
-    for lo, hi in _blocks(n - 1):   # junctions lo + 1 .. hi, between moves lo .. hi
-        c2[lo + 1:hi + 1] = _junction_block(u[lo:hi + 1], a[lo:hi + 1], L[lo:hi + 1],
-                                            v_limit[lo:hi + 1], kind[lo:hi + 1], junction_deviation_mm)
+    w = 2.0 * a * L
+    ws = prof._Scratch(prof.CHUNK)
+    for lo, hi in _blocks(n - 1):        # junctions lo + 1 .. hi, between moves lo .. hi
+        dot = np.einsum("ij,ij->i", u[lo:hi], u[lo + 1:hi + 1])
+        _junction_block(dot, w, a, v_limit, junction_deviation_mm, lo + 1, hi + 1, c2, ws)
+    _junction_stops(kind, c2)
     return c2
 
 
-def _junction_block(u, a, L, v_limit, kind, junction_deviation_mm):
-    up, un = u[:-1], u[1:]
-    cos_t = -np.einsum("ij,ij->i", up, un)
-    sin_d2 = np.sqrt(np.maximum(0.5 * (1.0 - cos_t), 0.0))
-    cos_d2 = np.sqrt(np.maximum(0.5 * (1.0 + cos_t), 0.0))
-    one_minus = 1.0 - sin_d2
-    cap = np.minimum(v_limit[:-1], v_limit[1:]) ** 2
-    corner = (one_minus > 0) & (cos_d2 > 0)
+def _junction_block(dot, w, a, v_limit, junction_deviation_mm, jl, jh, c2, ws):
+    """Squared caps of the junctions jl .. jh - 1 (jl >= 1) into c2, before the stops, from
+    ``dot`` = u_{j-1} . u_j (= -cos(theta); overwritten) and per move ``w`` = 2 a L, a, v_limit.
+    Branch-free: where the corner formulas do not apply (a straight line, sin(theta/2) = 1, or
+    cos(theta/2) = 0), dividing by the 0/1 corner flag makes them inf or NaN, which np.fmin
+    passes over."""
+    n = jh - jl
+
+    def f(name):
+        return ws(name, n)
+
     with np.errstate(divide="ignore", invalid="ignore"):
-        R = sin_d2 / one_minus
-        jd = R * junction_deviation_mm * np.minimum(a[:-1], a[1:])
-        quarter_tan = 0.25 * sin_d2 / cos_d2
-        cent_p = 2.0 * L[:-1] * a[:-1] * quarter_tan
-        cent_n = 2.0 * L[1:] * a[1:] * quarter_tan
-        cap = np.where(corner, np.minimum(cap, np.minimum(jd, np.minimum(cent_p, cent_n))), cap)
-    stop = (kind[:-1] != kind[1:]) | (kind[:-1] == DWELL) | (kind[1:] == DWELL)
-    cap[stop] = 0.0
-    return cap
+        dot *= 0.5
+        s = np.add(dot, 0.5, out=f("j_s"))                     # sin(theta/2) = sqrt((1 - cos) / 2)
+        np.maximum(s, 0.0, out=s)
+        np.sqrt(s, out=s)
+        c = np.subtract(0.5, dot, out=dot)                     # cos(theta/2) = sqrt((1 + cos) / 2)
+        np.maximum(c, 0.0, out=c)
+        np.sqrt(c, out=c)
+        corner = np.less(s, 1.0, out=ws("j_corner", n, bool))
+        corner &= c > 0
+        cap = np.minimum(v_limit[jl - 1:jh - 1], v_limit[jl:jh], out=c2[jl:jh])
+        cap *= cap
+        # junction deviation: R delta min(a_prev, a), R = sin / (1 - sin)
+        jd = np.subtract(1.0, s, out=f("j_jd"))
+        np.divide(s, jd, out=jd)
+        jd *= np.minimum(a[jl - 1:jh - 1], a[jl:jh], out=f("j_t"))
+        jd *= junction_deviation_mm
+        # the corner circle within each move's half: L a tan(theta/2) / 2 = w sin / (4 cos)
+        ht = np.divide(s, c, out=s)
+        ht *= 0.25
+        t = np.multiply(w[jl - 1:jh - 1], ht, out=f("j_t"))
+        np.fmin(jd, t, out=jd)
+        np.multiply(w[jl:jh], ht, out=t)
+        np.fmin(jd, t, out=jd)
+        np.divide(jd, corner, out=jd)
+        np.fmin(cap, jd, out=cap)
+
+
+def _junction_stops(kind, c2):
+    """Kind changes and both sides of DWELL rows are stops (cap 0)."""
+    if len(kind) < 2:
+        return
+    c2[1:-1][kind[:-1] != kind[1:]] = 0.0
+    dw = np.flatnonzero(kind == DWELL)
+    if len(dw):
+        c2[dw] = 0.0
+        c2[dw + 1] = 0.0
+    c2[0] = c2[-1] = 0.0
 
 
 def passes_v2(c2, a, L):
@@ -224,63 +268,79 @@ def passes_v2(c2, a, L):
 
     backward: e_i^2 = min_{k >= i} (c_k^2 + 2 S_k) - 2 S_i   (a reversed cumulative minimum)
     forward:  x_i^2 = 2 S_i + min_{k <= i} (e_k^2 - 2 S_k)   (a cumulative minimum)
-    with 2 S_k = sum_{j < k} 2 a_j L_j, each term 2 a_j L_j rounded to float64 (to 1e-16 of
-    itself, as exact as a_j and L_j are), the sums, minima and differences in extended precision
-    (so S_k - S_i keeps the precision of the terms between i and k however long the program).
+    with 2 S_k = sum_{j < k} 2 a_j L_j."""
+    return _passes(np.asarray(c2, dtype=float), 2.0 * np.asarray(a, dtype=float) * np.asarray(L, dtype=float))
 
-    Worked in blocks (carrying the running sum and minima across them), so the temporaries stay
-    in the cache; the numbers are those of the whole-array form (the same operations in the same
-    order: cumsum and the running minima are sequential anyway)."""
+
+def _passes(c2, w, out=None):
+    """``passes_v2`` with the terms w = 2 a L given. Each term is rounded to float64 (to 1e-16 of
+    itself, as exact as a and L are); the sums, minima and differences are in extended precision
+    (numpy longdouble), so S_k - S_i keeps the precision of the terms between i and k however
+    long the program. Between the passes e^2 is a float64 (a speed squared, rounded to 1e-16 of
+    itself), in the array that the forward pass then overwrites with x^2.
+
+    Worked in blocks, carrying the running sum and minima across them (the carried minimum is
+    one more element of the block's accumulation), so the extended-precision temporaries are of
+    a block's size; the numbers are those of the whole-array form (the same operations in the
+    same order: cumsum and the running minima are sequential anyway)."""
     ld = np.longdouble
     n1 = len(c2)
-    S = np.empty(n1, dtype=ld)
+    S = prof.new_columns(n1, 1, ld, min_bytes=1 << 22)[0]
     S[0] = 0
+    blocks = _blocks(n1)
     for lo, hi in _blocks(n1 - 1):      # S[lo] is final: prepend it to the block's terms
         blk = S[lo:hi + 1]
-        # the terms 2 a L in float64 (as exact as a and L are), summed in extended precision
-        blk[1:] = 2.0 * a[lo:hi] * L[lo:hi]
+        blk[1:] = w[lo:hi]
         np.cumsum(blk, out=blk)
-    f = np.empty(n1, dtype=ld)          # e - S, e from the backward pass
+    out = np.empty(n1) if out is None else out
+    size = min(prof.CHUNK, n1) + 1
+    t = np.empty(size, dtype=ld)
     carry = ld(np.inf)
-    for lo, hi in reversed(_blocks(n1)):
-        Sb = S[lo:hi]
-        m = np.minimum.accumulate((c2[lo:hi].astype(ld) + Sb)[::-1])[::-1]
-        np.minimum(m, carry, out=m)
-        carry = m[0]
-        m -= Sb                          # e
-        np.subtract(m, Sb, out=f[lo:hi])
-    out = np.empty(n1)
+    for lo, hi in reversed(blocks):     # backward: t = [c^2 + S of the block, carry]
+        nb = hi - lo
+        tb = t[:nb + 1]
+        np.add(c2[lo:hi], S[lo:hi], out=tb[:nb])
+        tb[nb] = carry
+        r = tb[::-1]
+        np.minimum.accumulate(r, out=r)
+        carry = tb[0]
+        tb[:nb] -= S[lo:hi]
+        out[lo:hi] = tb[:nb]             # e^2
     carry = ld(np.inf)
-    for lo, hi in _blocks(n1):
-        m = np.minimum.accumulate(f[lo:hi])
-        np.minimum(m, carry, out=m)
-        carry = m[-1]
-        m += S[lo:hi]                    # x (S + min, addition commutes exactly)
-        np.maximum(m, 0, out=m)
-        out[lo:hi] = m
-    return out
+    for lo, hi in blocks:               # forward: t = [carry, e^2 - S of the block]
+        nb = hi - lo
+        tb = t[:nb + 1]
+        tb[0] = carry
+        np.subtract(out[lo:hi], S[lo:hi], out=tb[1:])
+        np.minimum.accumulate(tb, out=tb)
+        carry = tb[nb]
+        tb[1:] += S[lo:hi]               # x^2 (S + min, addition commutes exactly)
+        out[lo:hi] = tb[1:]
+    return np.maximum(out, 0.0, out=out)
 
 
 # ----------------------------------------------------------------------------------------------
 
 
-def _blend_per_move(a, absu, machine, blend_s, jerk_mm_s3, j_axis):
+def _blend_rule(machine, blend_s, jerk_mm_s3, j_axis):
+    """How each move's blend half-width is set: (h, None), one h (s) for every move, or
+    (None, j), h = a / j with the per-axis jerk limits j projected on the move."""
     if blend_s is not None:
         b = float(blend_s)
         if not (np.isfinite(b) and b >= 0):
             raise InputError(f"blend = {blend_s} s: must be finite and >= 0")
-        return np.full(len(a), b)
+        return b, None
     if jerk_mm_s3 is not None:
         j = np.broadcast_to(np.asarray(jerk_mm_s3, dtype=float), (3,))
         if not np.all(j > 0) or np.any(np.isnan(j)):
             raise InputError(f"jerk = {jerk_mm_s3} mm/s^3: must be positive")
-        return prof.blend_from_jerk(a, project_limit(absu, j))
+        return None, j
     mb = float(machine.planner.blend_s)
     if np.isfinite(mb) and mb >= 0:
-        return np.full(len(a), mb)
+        return mb, None
     if np.any(np.isfinite(j_axis)):
-        return prof.blend_from_jerk(a, project_limit(absu, j_axis))
-    return np.full(len(a), prof.DEFAULT_BLEND_S)
+        return None, np.asarray(j_axis, dtype=float)
+    return prof.DEFAULT_BLEND_S, None
 
 
 def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float | None = None,
@@ -297,6 +357,8 @@ def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float
     junction_deviation_mm: default the machine's ``planner.junction_deviation_mm`` (0.01 mm).
     accel_cap_mm_s2: optional per-move cap (N,) on the path acceleration, e.g. what the motors
         can deliver (``motor_limits``); inf where there is none.
+
+    The plan shares the move table's start, end and kind arrays when no move is dropped.
     """
     if profile not in MODES:
         raise ValueError(f"profile {profile!r}: expected one of {MODES}")
@@ -305,120 +367,145 @@ def plan_moves(moves: Moves, machine, profile: str = "lookahead", blend_s: float
     jd = float(jd)
     if not (np.isfinite(jd) and jd >= 0):
         raise InputError(f"junction deviation = {jd} mm: must be finite and >= 0")
+    h_const, h_jerk = _blend_rule(machine, blend_s, jerk_mm_s3, j_ax)
 
     n_all = len(moves)
     start = np.asarray(moves.start, dtype=float).reshape(-1, 3)
     end = np.asarray(moves.end, dtype=float).reshape(-1, 3)
-    kind = np.asarray(moves.kind).astype(np.int8)
+    kind = np.asarray(moves.kind, dtype=np.int8)
     all_idx = np.arange(n_all)
     if n_all and not (np.isfinite(start).all() and np.isfinite(end).all()):
         bad = ~(np.all(np.isfinite(start), axis=1) & np.all(np.isfinite(end), axis=1))
         _first_bad(bad, moves, all_idx, lambda i: "coordinates must be finite numbers")
-    if n_all:
+    if n_all and (kind.min() < 0 or kind.max() >= len(KIND_NAMES)):
         bad = (kind < 0) | (kind >= len(KIND_NAMES))
-        if bad.any():
-            _first_bad(bad, moves, all_idx, lambda i: f"unknown move kind {kind[i]}")
-    delta = end - start
-    L_all = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-    is_dwell = kind == DWELL
+        _first_bad(bad, moves, all_idx, lambda i: f"unknown move kind {kind[i]}")
+    ws = prof._Scratch(prof.CHUNK)
+    L_all = np.empty(n_all)
+    for lo, hi in _blocks(n_all):
+        d = np.subtract(end[lo:hi], start[lo:hi], out=ws("d", hi - lo, cols=3))
+        d *= d
+        Lb = np.add(d[:, 0], d[:, 1], out=L_all[lo:hi])
+        Lb += d[:, 2]
+        np.sqrt(Lb, out=Lb)
+    any_dwell = bool(n_all) and kind.max() == DWELL      # DWELL is the last kind
+    is_dwell = kind == DWELL if any_dwell else np.zeros(n_all, dtype=bool)
     dwell_all = np.asarray(moves.dwell, dtype=float) if len(moves.dwell) else np.zeros(n_all)
-    if is_dwell.any():
+    if any_dwell:
         bad = is_dwell & ~(np.isfinite(dwell_all) & (dwell_all >= 0))
         if bad.any():
             _first_bad(bad, moves, all_idx, lambda i: f"dwell {dwell_all[i]} s: must be finite and >= 0")
         bad = is_dwell & (L_all > ZERO_LENGTH_MM)
         if bad.any():
             _first_bad(bad, moves, all_idx, lambda i: f"a dwell row must not move ({L_all[i]:g} mm)")
-    zero = (L_all <= ZERO_LENGTH_MM) & ~is_dwell
-    n_dropped = int(np.count_nonzero(zero))
+    n_dropped = 0
+    if n_all and L_all.min() <= ZERO_LENGTH_MM:
+        zero = (L_all <= ZERO_LENGTH_MM) & ~is_dwell
+        n_dropped = int(np.count_nonzero(zero))
     feed = np.asarray(moves.feed, dtype=float)
     radius = np.asarray(moves.arc_radius, dtype=float) if len(moves.arc_radius) else np.full(n_all, np.inf)
-    any_dwell = bool(is_dwell.any())
+    src = np.asarray(moves.source) if len(moves.source) else np.zeros(n_all, dtype=np.int32)
     if n_dropped:
         keep = np.flatnonzero(~zero)
-        kind = kind[keep]
-        is_dwell = is_dwell[keep]
-        start, end, delta = start[keep], end[keep], delta[keep]
-        L_all, dwell_all, feed, radius = L_all[keep], dwell_all[keep], feed[keep], radius[keep]
-    else:                  # nothing dropped: no gathers (copies where the plan keeps the array)
-        keep = all_idx
-        start, end = start.copy(), end.copy()
-    if any_dwell:
-        L = np.where(is_dwell, 0.0, L_all)
-        dwell = np.where(is_dwell, dwell_all, 0.0)
+        kind, is_dwell, start, end = kind[keep], is_dwell[keep], start[keep], end[keep]
+        L_all, dwell_all, feed, radius, src = L_all[keep], dwell_all[keep], feed[keep], radius[keep], src[keep]
     else:
-        L, dwell = L_all, None
-    work = ~is_dwell
-    bad = work & ~(feed > 0)   # catches NaN too
-    if bad.any():
-        _first_bad(bad, moves, keep, lambda i: f"feed {moves.feed[i]} mm/s: must be a positive number")
-    bad = work & ~(radius > 0)
-    if bad.any():
-        _first_bad(bad, moves, keep, lambda i: f"arc radius {moves.arc_radius[i]} mm: must be positive")
+        keep = all_idx
+    L = L_all
+    dwell = None
+    if any_dwell:
+        L[is_dwell] = 0.0
+        dwell = np.where(is_dwell, dwell_all, 0.0)
+    with np.errstate(invalid="ignore"):
+        if not np.all(feed > 0):
+            bad = ~is_dwell & ~(feed > 0)   # catches NaN too
+            if bad.any():
+                _first_bad(bad, moves, keep, lambda i: f"feed {moves.feed[i]} mm/s: must be a positive number")
+        if not np.all(radius > 0):
+            bad = ~is_dwell & ~(radius > 0)
+            if bad.any():
+                _first_bad(bad, moves, keep, lambda i: f"arc radius {moves.arc_radius[i]} mm: must be positive")
 
     n = len(keep)
     cap = None if accel_cap_mm_s2 is None else np.asarray(accel_cap_mm_s2, dtype=float)[keep]
     if cap is not None and not np.all(cap > 0):
         raise InputError("acceleration caps must be positive")
-    if n == 0:
-        _blend_per_move(np.zeros(0), np.zeros((0, 3)), machine, blend_s, jerk_mm_s3, j_ax)  # validates
-    # limits per move, in blocks (elementwise; the temporaries stay in the cache)
-    u = np.empty((n, 3))
-    a = np.empty(n)         # path acceleration (0 on DWELL rows)
-    a_s = np.empty(n)       # ... and 1 on DWELL rows (dummy, for the profile)
-    v_limit = np.empty(n)   # speed limit (0 on DWELL rows)
-    v_lim_s = np.empty(n)   # ... and 1 on DWELL rows
-    h = np.empty(n)
+    lookahead = profile != "rest" and n > 0
+    # the plan's own columns, one allocation (see prof.new_columns); then the passes' temporaries
+    cols = prof.new_columns(n + 1, 9)
+    u = cols[:3].reshape(-1)[:3 * n].reshape(n, 3)
+    a, v_limit, h, t_start, blend = (col[:n] for col in cols[3:8])   # a, v_limit: 0 on DWELL rows
+    c2 = cols[8]                        # squared junction caps, then (in place) the caps
+    c2[:] = 0.0
+    w, vj = prof.new_columns(n + 1, 2, min_bytes=1 << 22)   # 2 a L (the passes' terms); speeds
+    w = w[:n]
+    ut = ws("ut", prof.CHUNK, cols=3).T         # a block's u as (3, n): axis rows contiguous
+    lim = ws("lim", prof.CHUNK, cols=3).T
+    u_prev = np.zeros(3)                        # u of the move before the block
     for lo, hi in _blocks(n):
-        wk = work[lo:hi]
-        all_work = not any_dwell or bool(wk.all())
-        Lb = L[lo:hi]
+        # limits per move (elementwise; DWELL rows get garbage here, set right below)
+        nb = hi - lo
+        ub, lb = ut[:, :nb], lim[:, :nb]
         with np.errstate(divide="ignore", invalid="ignore"):
-            if all_work:
-                ub = np.divide(delta[lo:hi], Lb[:, None], out=u[lo:hi])
-            else:
-                ub = u[lo:hi]
-                ub[...] = np.where(wk[:, None], delta[lo:hi] / np.where(Lb > 0, Lb, 1.0)[:, None], 0.0)
-            absu = np.abs(ub)
-            ab = project_limit(absu, a_ax)
+            np.subtract(end[lo:hi].T, start[lo:hi].T, out=ub)
+            ub /= L[lo:hi]
+            u[lo:hi] = ub.T
+            absu = np.abs(ub, out=ws("absu", prof.CHUNK, cols=3).T[:, :nb])
+            ab = _project_rows(absu, a_ax, a[lo:hi], lb)
             if cap is not None:
-                ab = np.minimum(ab, cap[lo:hi])
-            v_axis = project_limit(absu, v_ax)
-            if not all_work:
-                ab[~wk] = 0.0
-            v_arc = np.sqrt(ab * radius[lo:hi])
-        vl = np.minimum(np.minimum(feed[lo:hi], v_axis), v_arc)
-        if all_work:
-            a[lo:hi] = a_s[lo:hi] = ab
-            v_limit[lo:hi] = v_lim_s[lo:hi] = vl
-            h[lo:hi] = _blend_per_move(ab, absu, machine, blend_s, jerk_mm_s3, j_ax)
-        else:
-            a[lo:hi] = ab
-            a_s[lo:hi] = np.where(wk, ab, 1.0)
-            v_limit[lo:hi] = np.where(wk, vl, 0.0)
-            v_lim_s[lo:hi] = np.where(wk, vl, 1.0)
-            h[lo:hi] = np.where(wk, _blend_per_move(a_s[lo:hi], absu, machine, blend_s, jerk_mm_s3, j_ax), 0.0)
-
-    if profile == "rest" or n == 0:
-        c2 = np.zeros(n + 1)
+                np.minimum(ab, cap[lo:hi], out=ab)
+            vl = _project_rows(absu, v_ax, v_limit[lo:hi], lb)
+            np.minimum(vl, feed[lo:hi], out=vl)
+            v_arc = np.multiply(ab, radius[lo:hi], out=ws("v_arc", nb))
+            np.sqrt(v_arc, out=v_arc)
+            np.minimum(vl, v_arc, out=vl)
+            if h_jerk is None:
+                h[lo:hi] = h_const
+            else:
+                # h = a / j (0 where no axis of the move has a jerk limit: j = inf)
+                np.divide(ab, _project_rows(absu, h_jerk, h[lo:hi], lb), out=h[lo:hi])
+            np.multiply(L[lo:hi], ab, out=w[lo:hi])
+            w[lo:hi] *= 2.0
+        if lookahead:
+            # u_{j-1} . u_j for the junctions lo .. hi - 1 (junction 0 is the program's start)
+            dot = ws("dot", nb)
+            dot[0] = u_prev @ ub[:, 0]
+            np.multiply(ub[0, :-1], ub[0, 1:], out=dot[1:])
+            for c in (1, 2):
+                dot[1:] += np.multiply(ub[c, :-1], ub[c, 1:], out=ws("j_t", nb - 1))
+            jl = max(lo, 1)
+            _junction_block(dot[jl - lo:], w, a, v_limit, jd, jl, hi, c2, ws)
+            u_prev = ub[:, nb - 1].copy()
+    if any_dwell:
+        dw = np.flatnonzero(is_dwell)
+        u[dw] = 0.0
+        a[dw] = v_limit[dw] = h[dw] = w[dw] = 0.0
+        a_s, v_lim_s = a.copy(), v_limit.copy()    # dummy limits for the profile (never used)
+        a_s[dw] = v_lim_s[dw] = 1.0
     else:
-        c2 = junction_caps_v2(u, a, L, v_limit, kind, jd)
-    vj = passes_v2(c2, a, L) if n else np.zeros(1)
+        a_s, v_lim_s = a, v_limit
+    if lookahead:
+        _junction_stops(kind, c2)
+    else:
+        c2[:] = 0.0
+    if n:
+        _passes(c2, w, out=vj)
+    else:
+        vj[:] = 0.0
     np.sqrt(vj, out=vj)
 
-    # dwell rows: a zero-length stop held for its dwell time (dummy limits, never used)
-    p = prof.solve(L, vj[:-1], vj[1:], v_lim_s, a_s, h, hold=dwell)
+    # dwell rows: a zero-length stop held for its dwell time
+    p = prof.solve_checked(L, vj[:-1], vj[1:], v_lim_s, a_s, h, hold=dwell)
     duration = p.duration
-    t_start = np.zeros(n)
-    if n > 1:
+    if n:
+        t_start[0] = 0.0
         np.cumsum(duration[:-1], out=t_start[1:])
-    src = np.asarray(moves.source)[keep] if len(moves.source) else np.zeros(n, dtype=np.int32)
-    blend = p.blend_up + p.blend_down
-    blend /= 2.0
+    np.add(p.blend_up, p.blend_down, out=blend)
+    blend *= 0.5
+    v_peak = np.where(is_dwell, 0.0, p.v_peak) if any_dwell else p.v_peak
     return Plan(
         index=keep, kind=kind, start=start, end=end, u=u, t_start=t_start, duration=duration,
-        length=L, v_entry=p.v_entry, v_peak=np.where(work, p.v_peak, 0.0) if any_dwell else p.v_peak.copy(),
-        v_exit=p.v_exit, a=a, v_limit=v_limit, blend=blend, blend_asked=h,
-        junction_cap=np.sqrt(c2), profile=p, mode=profile, n_dropped_zero_length=n_dropped,
-        source=src, sources=moves.sources,
+        length=L, v_entry=p.v_entry, v_peak=v_peak, v_exit=p.v_exit, a=a, v_limit=v_limit,
+        blend=blend, blend_asked=h, junction_cap=np.sqrt(c2, out=c2), profile=p, mode=profile,
+        n_dropped_zero_length=n_dropped, source=src, sources=moves.sources,
     )

@@ -46,7 +46,7 @@ Units: whatever the caller uses consistently (the planner passes mm, mm/s, mm/s^
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -84,10 +84,51 @@ def side_distance(v_side, dv, h_side, accel):
         - accel * h_side * h_side / 24.0
 
 
-def _side(v_side, dv, h, accel):
-    """side_distance with the half-blend min(h, 2 dv / a) (the largest that fits the side)."""
-    hs = np.minimum(h, 2.0 * dv / accel)
-    return side_distance(v_side, dv, hs, accel)
+def new_columns(n, count, dtype=float, min_bytes=0):
+    """``count`` new arrays of ``n`` elements as the rows of one (count, n) allocation (at least
+    ``min_bytes``). Fresh memory costs a page fault per 4 KiB page on first touch (about 10 us
+    each on the CI VM, more than the arithmetic on that page); numpy asks the kernel for huge
+    pages on allocations of 4 MiB and more, so one allocation for many columns is far cheaper
+    than one per column."""
+    size = max(count * n, -(-int(min_bytes) // np.dtype(dtype).itemsize))
+    return np.empty(size, dtype)[:count * n].reshape(count, n)
+
+
+class _Scratch:
+    """Named buffers of ``size`` elements, reused from block to block: every intermediate of a
+    block is written with ``out=``, so a block allocates nothing. (Fresh temporaries of a block's
+    size make the allocator hand memory back and forth to the system; the page faults cost more
+    than the arithmetic.)"""
+
+    def __init__(self, size):
+        self.size = size
+        self._buf = {}
+
+    def __call__(self, name, n, dtype=float, cols=None):
+        """The first n rows of buffer ``name`` (shape (n,), or (n, cols))."""
+        buf = self._buf.get(name)
+        if buf is None:
+            buf = self._buf[name] = np.empty(self.size if cols is None else (self.size, cols), dtype)
+        return buf[:n]
+
+
+def _side_into(v_side, dv, v_peak, h, accel, inv_accel, out, hs, tmp):
+    """``side_distance`` with the largest half-blend the side has room for, hs = min(h, 2 dv / a),
+    written into ``out`` (and hs into ``hs``); ``v_peak`` = v_side + dv. Block arrays, out= only."""
+    np.multiply(dv, inv_accel, out=hs)
+    hs *= 2.0
+    np.minimum(hs, h, out=hs)
+    np.add(v_side, v_peak, out=out)                  # dv (2 v_side + dv) / (2 a)
+    out *= dv
+    out *= inv_accel
+    out *= 0.5
+    np.multiply(accel, hs, out=tmp)                  # + (v_peak hs - a hs^2 / 12) / 2
+    tmp *= -1.0 / 12.0
+    tmp += v_peak
+    tmp *= hs
+    tmp *= 0.5
+    out += tmp
+    return out
 
 
 @dataclass
@@ -112,14 +153,18 @@ class Profile:
     t_decel: np.ndarray
     dv_up: np.ndarray
     dv_down: np.ndarray
+    _duration: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.length)
 
     @property
     def duration(self) -> np.ndarray:
-        """Closed-form duration: the sum of the five phases."""
-        return self.t_accel + self.blend_up + self.t_cruise + self.blend_down + self.t_decel
+        """Closed-form duration: the sum of the five phases (``solve`` sums them as it goes;
+        otherwise summed here, once)."""
+        if self._duration is None:
+            self._duration = self.t_accel + self.blend_up + self.t_cruise + self.blend_down + self.t_decel
+        return self._duration
 
     def phase_durations(self) -> np.ndarray:
         """(N, 5) durations of accelerate, up half-blend, cruise, down half-blend, decelerate."""
@@ -141,45 +186,87 @@ class Profile:
         v = v0 + a0 dt + j dt^2 / 2, a = a0 + j dt, jerk = j."""
         return tuple(x.ravel() for x in self.piece_table(0, len(self)))
 
-    def piece_table(self, lo, hi):
-        """``pieces`` of moves lo .. hi - 1 as (hi - lo, 5) arrays (t0, s0, v0, a0, j), built a
-        column (phase) at a time (most of the 5 x 5 entries are 0 or a copy)."""
-        sl = slice(lo, hi)
+    def piece_table(self, lo, hi=None):
+        """``pieces`` of moves lo .. hi - 1 (or of the moves ``lo``, a slice or an index array,
+        when hi is None) as (n, 5) arrays (t0, s0, v0, a0, j)."""
+        sl = lo if hi is None else slice(lo, hi)
+        n = len(self.t_accel[sl])
+        out = np.empty((N_PHASES, n, N_PHASES))
+        self._pieces_into(sl, out, np.empty(n), np.empty(n))
+        return tuple(out)
+
+    def sampling_table(self, sel, t_start, out, tmp1, tmp2):
+        """``piece_table`` of moves ``sel`` (a slice or an index array) in the form sampling
+        evaluates, written into ``out`` = (g, s0, v0, c2, c3), each (n, 5) (any strides; the
+        sampler passes a phase-major layout), tmp1, tmp2: scratch of n: each piece's global start
+        time g (``t_start`` of the move plus the local t0), s0, v0, c2 = a0 / 2 and c3 = j / 6."""
+        return self._pieces_into(sel, out, tmp1, tmp2, t_start=np.asarray(t_start)[sel], scale=(0.5, 1.0 / 6.0))
+
+    def _pieces_into(self, sl, out, tmp1, tmp2, t_start=None, scale=(1.0, 1.0)):
+        """The pieces of moves ``sl`` into out = (t0, s0, v0, a0, j), each (n, 5), built a
+        column (phase) at a time (most of the 5 x 5 entries are 0 or a copy); tmp1, tmp2: scratch
+        of n. Every intermediate is written with out= (the sampler calls this per block). With
+        ``t_start`` (of the moves sl) t0 is global (t_start + t0); ``scale`` multiplies a0 and j
+        (s0 is worked out from the unscaled pieces)."""
         ta, bu, tc, bd = self.t_accel[sl], self.blend_up[sl], self.t_cruise[sl], self.blend_down[sl]
         a, vp, ve = self.accel[sl], self.v_peak[sl], self.v_entry[sl]
-        n = len(ta)
-        t0 = np.empty((n, N_PHASES))
-        s0 = np.empty((n, N_PHASES))
-        vel = np.empty((n, N_PHASES))
-        acc = np.empty((n, N_PHASES))
-        jerk = np.zeros((n, N_PHASES))
+        t0, s0, vel, acc, jerk = out
         t0[:, 0] = 0.0                                            # phase starts (local)
         t0[:, 1] = ta
         np.add(ta, bu, out=t0[:, 2])
         np.add(t0[:, 2], tc, out=t0[:, 3])
         np.add(t0[:, 3], bd, out=t0[:, 4])
+        if t_start is not None:
+            t0 += t_start[:, None]
         vel[:, 0] = ve                                            # eq. 36 (from v0)
-        vel[:, 1] = vp - a * bu / 2.0                             # v_b of eq. 39 (side form)
+        for col, hs in ((1, bu), (4, bd)):                        # v_b of eq. 39 (side form):
+            v = vel[:, col]                                       # vp - a hs / 2, at the start
+            np.multiply(a, hs, out=v)                             # of the up half-blend and of
+            v *= -0.5                                             # eq. 42
+            v += vp
         vel[:, 2] = vp                                            # v_mp, eq. 39 (or the cruise)
         vel[:, 3] = vp
-        vel[:, 4] = vp - a * bd / 2.0                             # v_b again, start of eq. 42
-        acc[:, 0] = a
-        acc[:, 1] = a
-        acc[:, 2] = 0.0
-        acc[:, 3] = 0.0
-        np.negative(a, out=acc[:, 4])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            jerk[:, 1] = np.where(bu > 0, -a / bu, 0.0)           # eq. 37: jerk -a/h
-            jerk[:, 3] = np.where(bd > 0, -a / bd, 0.0)
+        jerk[:] = 0.0
+        for col, hs in ((1, bu), (3, bd)):                        # eq. 37: jerk -a/h (0 for an
+            live = np.greater(hs, 0.0, out=tmp1.view(bool)[:len(hs)])   # empty half-blend)
+            np.divide(a, hs, out=jerk[:, col], where=live)
+            np.negative(jerk[:, col], out=jerk[:, col])
         # distance covered by each phase (exact integrals of the pieces), summed into starts
         s0[:, 0] = 0.0
-        s0[:, 1] = ve * ta + a * ta * ta / 2.0
-        d1 = vel[:, 1] * bu + a * bu * bu / 2.0 + jerk[:, 1] * bu * bu * bu / 6.0
-        np.add(s0[:, 1], d1, out=s0[:, 2])
-        np.add(s0[:, 2], vp * tc, out=s0[:, 3])
-        d3 = vp * bd + jerk[:, 3] * bd * bd * bd / 6.0
-        np.add(s0[:, 3], d3, out=s0[:, 4])
-        return t0, s0, vel, acc, jerk
+        s1 = np.multiply(ve, ta, out=s0[:, 1])                    # ve ta + a ta^2 / 2
+        d = np.multiply(a, ta, out=tmp1)
+        d *= ta
+        d *= 0.5
+        s1 += d
+        d = np.multiply(vel[:, 1], bu, out=tmp1)                  # + v_b bu + a bu^2 / 2
+        np.multiply(a, bu, out=tmp2)                              #   + j bu^3 / 6
+        tmp2 *= bu
+        tmp2 *= 0.5
+        d += tmp2
+        np.multiply(jerk[:, 1], bu, out=tmp2)
+        tmp2 *= bu
+        tmp2 *= bu
+        tmp2 /= 6.0
+        d += tmp2
+        np.add(s1, d, out=s0[:, 2])
+        np.multiply(vp, tc, out=tmp1)                             # + vp tc
+        np.add(s0[:, 2], tmp1, out=s0[:, 3])
+        d = np.multiply(vp, bd, out=tmp1)                         # + vp bd + j bd^3 / 6
+        np.multiply(jerk[:, 3], bd, out=tmp2)
+        tmp2 *= bd
+        tmp2 *= bd
+        tmp2 /= 6.0
+        d += tmp2
+        np.add(s0[:, 3], d, out=s0[:, 4])
+        ka, kj = scale
+        np.multiply(a, ka, out=acc[:, 0])                         # a0: +a, +a, 0, 0, -a
+        acc[:, 1] = acc[:, 0]
+        acc[:, 2:4] = 0.0
+        np.negative(acc[:, 0], out=acc[:, 4])
+        if kj != 1.0:
+            jerk[:, 1] *= kj
+            jerk[:, 3] *= kj
+        return out
 
     def evaluate(self, index, t, pieces=None):
         """Path position s, velocity v, acceleration a and jerk at local times ``t`` of moves
@@ -199,9 +286,26 @@ class Profile:
         return s, v, a, jk.copy()
 
 
-#: Moves per block in ``solve``: the temporaries of one block stay in the CPU cache (about
-#: 3x faster per operation than on whole 1e6-row arrays, and far less memory).
+#: Moves per block in ``solve``: a block's intermediates (``_Scratch``) stay in the CPU cache.
 CHUNK = 16384
+
+
+def _check_inputs(L, v0, v1, vmax, a, h):
+    """The input conditions of ``solve`` (ValueError when one fails)."""
+    with np.errstate(invalid="ignore"):
+        if not (np.all(L >= 0) and np.all(L < np.inf)):        # NaN fails both
+            raise ValueError("profile: lengths must be finite and >= 0")
+        if not (np.all(a > 0) and np.all(a < np.inf)):
+            raise ValueError("profile: accelerations must be finite and > 0")
+        if not (np.all(h >= 0) and np.all(h < np.inf)):
+            raise ValueError("profile: blends must be finite and >= 0")
+        if not (np.all(v0 >= 0) and np.all(v1 >= 0) and np.all(v0 < np.inf) and np.all(v1 < np.inf)):
+            raise ValueError("profile: entry and exit speeds must be finite and >= 0")
+        if not np.all(vmax > 0):
+            raise ValueError("profile: speed limits must be > 0")
+        vtol = vmax + 1e-12 * vmax
+        if np.any(v0 > vtol) or np.any(v1 > vtol):
+            raise ValueError("profile: entry/exit speed above the speed limit")
 
 
 def solve(length, v_entry, v_exit, v_max, accel, blend, hold=None) -> Profile:
@@ -216,131 +320,226 @@ def solve(length, v_entry, v_exit, v_max, accel, blend, hold=None) -> Profile:
     """
     L, v0, v1, vmax, a, h = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
                                                    (length, v_entry, v_exit, v_max, accel, blend)))
-    # L and a are kept in the Profile: copies, as before; the others are only read
+    # L and a are kept in the Profile: copies; the others are only read
     L, a = (np.array(x, dtype=float).ravel() for x in (L, a))
     v0, v1, vmax, h = (np.ascontiguousarray(x, dtype=float).ravel() for x in (v0, v1, vmax, h))
-    with np.errstate(invalid="ignore"):
-        if not (np.isfinite(L).all() and (L >= 0).all()):
-            raise ValueError("profile: lengths must be finite and >= 0")
-        if not ((a > 0).all() and np.isfinite(a).all()):
-            raise ValueError("profile: accelerations must be finite and > 0")
-        if not ((h >= 0).all() and np.isfinite(h).all()):
-            raise ValueError("profile: blends must be finite and >= 0")
-        if not ((v0 >= 0).all() and (v1 >= 0).all() and np.isfinite(v0).all() and np.isfinite(v1).all()):
-            raise ValueError("profile: entry and exit speeds must be finite and >= 0")
-        if not (vmax > 0).all():   # NaN fails too
-            raise ValueError("profile: speed limits must be > 0")
-        vtol = vmax + 1e-12 * vmax
-        if np.any(v0 > vtol) or np.any(v1 > vtol):
-            raise ValueError("profile: entry/exit speed above the speed limit")
-    n = len(L)
-    out = [np.empty(n) for _ in range(10)]   # v0, v_peak, v1, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn
-    for lo in range(0, n, CHUNK):
-        hi = min(lo + CHUNK, n)
-        _solve_block(L[lo:hi], v0[lo:hi], v1[lo:hi], vmax[lo:hi], a[lo:hi], h[lo:hi],
-                     [o[lo:hi] for o in out], lo)
-    v0, v_peak, v1, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn = out
+    _check_inputs(L, v0, v1, vmax, a, h)
     if hold is not None:
-        hold = np.broadcast_to(np.asarray(hold, dtype=float), L.shape)
+        hold = np.ascontiguousarray(np.broadcast_to(np.asarray(hold, dtype=float), L.shape))
         if not (np.all(np.isfinite(hold)) and np.all(hold >= 0)):
             raise ValueError("profile: hold times must be finite and >= 0")
         if np.any((hold > 0) & ((L > 0) | (v0 > 0) | (v1 > 0))):
             raise ValueError("profile: a hold needs a zero-length move at rest")
-        t_cruise += hold
-    return Profile(L, v0, v_peak, v1, a, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn)
+    return solve_checked(L, v0, v1, vmax, a, h, hold)
 
 
-def _solve_block(L, v0, v1, vmax, a, h, out, offset):
-    """``solve`` on one block (validated input); writes the ten output columns into ``out``."""
-    o_v0, o_vp, o_v1, o_hu, o_hd, o_ta, o_tc, o_td, o_du, o_dd = out
-    v0 = np.minimum(v0, vmax, out=o_v0)
-    v1 = np.minimum(v1, vmax, out=o_v1)
+def solve_checked(L, v0, v1, vmax, a, h, hold=None) -> Profile:
+    """``solve`` on inputs that meet its conditions (1-d float arrays of one length; the planner's,
+    which it has checked): no copies, L and a become the Profile's own arrays."""
+    n = len(L)
+    out = list(new_columns(n, 11))
+    ws = _Scratch(min(CHUNK, n))
+    for lo in range(0, n, CHUNK):
+        hi = min(lo + CHUNK, n)
+        _solve_block(L[lo:hi], v0[lo:hi], v1[lo:hi], vmax[lo:hi], a[lo:hi], h[lo:hi],
+                     None if hold is None else hold[lo:hi], [o[lo:hi] for o in out], lo, ws)
+    v0, v_peak, v1, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn, duration = out
+    return Profile(L, v0, v_peak, v1, a, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn, duration)
 
-    vmx = np.maximum(v0, v1)
-    vmn = np.minimum(v0, v1)
-    g = vmx - vmn                      # the speed change the move must make at least
-    g_up = vmx - v0                    # exact: one of g_up, g_dn is 0, the other is g
-    g_dn = vmx - v1
-    a2 = 2.0 * a
-    ah2 = a * h / 2.0
+
+def _solve_block(L, v0, v1, vmax, a, h, hold, out, offset, ws):
+    """``solve`` on one block; writes the output columns into ``out``.
+
+    Every move gets the same operations, written with out= into a few reused buffers (a block's
+    working set stays small enough for the cache), and a regime picks its numbers by min/max and
+    0/1 factors, not by np.where (which branches per element). The one exception: moves whose
+    peak is not in the common "both sides full" piece of F are solved again as a subset."""
+    o_v0, o_vp, o_v1, o_hu, o_hd, o_ta, o_tc, o_td, o_du, o_dd, o_dur = out
+    n = len(L)
+
+    def f(name):
+        return ws(name, n)
+
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        v0 = np.minimum(v0, vmax, out=o_v0)
+        v1 = np.minimum(v1, vmax, out=o_v1)
+        ia = np.divide(1.0, a, out=f("ia"))
+        vmx = np.maximum(v0, v1, out=f("vmx"))
+        vmn = np.minimum(v0, v1, out=f("vmn"))
+        g = np.subtract(vmx, vmn, out=f("g"))   # the speed change the move must make at least
         # pure ramp distance (v_max^2 - v_min^2) / (2 a), and the excess the move has beyond it
-        ramp = g * (vmn + vmx) / a2
-        excess = L - ramp
-        # rounding slack: FEASIBILITY_RTOL of the length plus what a few ulps of the speeds are
-        # worth in distance (two close speeds in float64 fix their difference only to ~ulp(v))
-        slack = FEASIBILITY_RTOL * L + 16.0 * np.finfo(float).eps * vmx * vmx / a
-        if np.any(excess < -slack):
-            bad = int(np.flatnonzero(excess < -slack)[0])
-            raise ValueError(f"profile: move {bad + offset} cannot change speed from {v0[bad]:g} to "
-                             f"{v1[bad]:g} over {L[bad]:g} at acceleration {a[bad]:g}")
+        ramp = np.add(vmn, vmx, out=f("ramp"))
+        ramp *= g
+        ramp *= ia
+        ramp *= 0.5
+        excess = np.subtract(L, ramp, out=f("excess"))
+        if n and excess.min() < 0:     # (often, by rounding, after the planner's passes)
+            _check_ramp(L, v0, v1, vmx, a, ia, excess, offset, f("t1"), f("t2"))
         # within the slack the move is a pure ramp at a: the limit holds, the distance covered is
         # the ramp's (longer than L by at most the slack, a sub-nanometre end-point error)
-        excess = np.maximum(excess, 0.0, out=excess)
+        np.maximum(excess, 0.0, out=excess)
 
         # -- regime 0: the length barely allows the speed change: the vertex sits at the end of
         # the ramp (x = 0) and the half-blend there shrinks to fit: solve
         # (a / 24) h'^2 - (v_max / 2) h' + excess = 0 for its smaller root.
-        # (one of g_up, g_dn is 0 and its side is exactly 0: the other side, from vmn, is F0)
-        F0 = _side(vmn, g, h, a)
-        regime0 = L < F0
-        root = np.sqrt(np.maximum(vmx * vmx / 4.0 - a * excess / 6.0, 0.0))
-        den = vmx / 2.0 + root
-        pos = den > 0
-        h_ramp = np.where(pos, 2.0 * excess / np.where(pos, den, 1.0), 0.0)
-        h_ramp = np.minimum(h_ramp, np.minimum(h, 2.0 * g / a))
+        # (one of g_up, g_dn is 0 and its side is exactly 0: the other side, from vmn, is
+        # F0 = ramp + (vmx h0 - a h0^2 / 12) / 2 with its half-blend h0 = min(h, 2 g / a))
+        h0 = np.multiply(g, ia, out=f("t1"))
+        h0 *= 2.0
+        np.minimum(h0, h, out=h0)
+        F0 = np.multiply(a, h0, out=f("t2"))
+        F0 *= -1.0 / 12.0
+        F0 += vmx
+        F0 *= h0
+        F0 *= 0.5
+        F0 += ramp
+        r0 = np.less(L, F0, out=ws("r0", n, bool))
+        half_vmx = np.multiply(vmx, 0.5, out=f("t3"))
+        den = np.multiply(a, excess, out=F0)
+        den *= -1.0 / 6.0
+        den += np.multiply(half_vmx, half_vmx, out=f("t4"))
+        np.maximum(den, 0.0, out=den)
+        np.sqrt(den, out=den)
+        den += half_vmx
+        h_ramp = np.divide(excess, den, out=f("h_ramp"))   # 2 excess / den: 0 / 0 only outside
+        h_ramp *= 2.0                                      # regime 0 (vmx = 0 there)
+        np.fmin(h_ramp, h0, out=h_ramp)
+        # h_ramp / r0: itself in regime 0, else inf or NaN, which fmin(., h_ramp) passes over
+        np.divide(h_ramp, r0, out=h_ramp)
 
-        # -- cruise: the peak reaches v_max; each half-blend as long as its side allows
-        du = vmax - v0
-        dd = vmax - v1
-        finite = np.isfinite(vmax)
-        all_finite = finite.all()
-        du_f = du if all_finite else np.where(finite, du, 0.0)
-        dd_f = dd if all_finite else np.where(finite, dd, 0.0)
-        need = _side(v0, du_f, h, a) + _side(v1, dd_f, h, a)
-        cruise = (L >= need) & ~regime0
-        if not all_finite:
-            cruise &= finite
-        t_cruise = np.where(cruise, (L - need) / (vmax if all_finite else np.where(finite, vmax, 1.0)), 0.0)
+        # -- cruise: the peak reaches v_max; each half-blend as long as its side allows.
+        # t_cruise = (L - need) / v_max where L >= need, else 0 (NaN where v_max = inf: 0). Regime
+        # 0 has L < F0 <= need (F0 = need when vmx = v_max; rounding then leaves an ulp of cruise)
+        need = _side_into(v0, np.subtract(vmax, v0, out=f("t1")), vmax, h, a, ia, f("t2"), f("t3"), f("t4"))
+        need += _side_into(v1, np.subtract(vmax, v1, out=f("t1")), vmax, h, a, ia, f("t5"), f("t3"), f("t4"))
+        t_cruise = np.subtract(L, need, out=o_tc)
+        np.fmax(t_cruise, 0.0, out=t_cruise)
+        t_cruise /= vmax
 
-        # -- otherwise the peak v_peak = vmx + x solves F(x) = L, F piecewise quadratic in x:
-        # each side is "full" (its half-blend is h) once g_s + x >= a h / 2, else "short"
-        # (the side is a half-blend of 2 (g_s + x) / a alone). One side starts at vmn and must
-        # gain g (the "low" side), the other at vmx (gains 0; the "high" side): the low side is
-        # full from x_lo = max(a h / 2 - g, 0), the high side from x_hi = a h / 2 >= x_lo. With
-        # a side full: A x^2 + B x + C, A = 1 / (2 a), B = vmx / a + h / 2, C = g_s (v_s + vmx)
-        # / (2 a) + vmx h / 2 - a h^2 / 24; short: A = 4 / (3 a), B = 2 (4 vmx - v_s) / (3 a),
-        # C = 2 g_s (v_s + 2 vmx) / (3 a). Summed, for (low, high) full / full, full / short,
-        # short / short, and F at the two break points:
-        #   F(x_hi) = ramp + 2 vmx h + 2 a h^2 / 3
-        #   F(x_lo) = ramp + vmx h / 2 - a h^2 / 24 + x_lo (11 x_lo / (6 a) + 3 vmx / a + h / 2)
-        x_lo = np.maximum(ah2 - g, 0.0)
-        vh = vmx * h
-        ahh = a * h * h
-        both_full = L >= ramp + (2.0 * vh + ahh * (2.0 / 3.0))
-        vmx_a = vmx / a
-        c_tf = vh / 2.0 - ahh / 24.0
-        lo_full = both_full | (L >= ramp + (c_tf + x_lo * ((11.0 / 6.0) * x_lo / a + 3.0 * vmx_a + h / 2.0)))
-        A = np.where(both_full, 1.0 / a, np.where(lo_full, (11.0 / 6.0) / a, (8.0 / 3.0) / a))
-        B = np.where(both_full, 2.0 * vmx_a + h,
-                     np.where(lo_full, 3.0 * vmx_a + h / 2.0, (2.0 / 3.0) * (7.0 * vmx - vmn) / a))
-        C = np.where(both_full, ramp + (vh - ahh / 12.0),
-                     np.where(lo_full, ramp + c_tf, (2.0 / 3.0) * g * (vmn + 2.0 * vmx) / a))
-        R = np.maximum(L - C, 0.0)
-        den = B + np.sqrt(B * B + 4.0 * A * R)
-        pos = den > 0
-        x = np.where(pos, 2.0 * R / np.where(pos, den, 1.0), 0.0)
-        x = np.clip(x, 0.0, (vmax - vmx) if all_finite else np.where(finite, vmax - vmx, np.inf))
+        # -- otherwise the peak v_peak = vmx + x solves F(x) = L; see _QUAD_TABLE. Solved for
+        # all moves in the full / full piece, then again where L < F(x_hi) (outside regime 0)
+        vh = np.multiply(vmx, h, out=f("vh"))
+        ahh = np.multiply(a, h, out=f("ahh"))
+        ahh *= h
+        q = np.multiply(ahh, 2.0 / 3.0, out=f("t1"))        # F(x_hi) = ramp + 2 vmx h + 2 a h^2 / 3
+        q += vh
+        q += vh
+        q += ramp
+        other = np.less(L, q, out=ws("other", n, bool))
+        other &= ~r0
+        x = _quad_root(2, L, ramp, vmx, h, vh, ahh, ia, f("x"), f("t1"), f("t2"), f("t3"))
+        if other.any():
+            i = np.flatnonzero(other)
+            x[i] = _peak_other_pieces(L[i], ramp[i], vmx[i], vmn[i], g[i], a[i], h[i], ia[i])
+        # regime 0: x = 0 (the full / full formula, extrapolated, need not say so); the peak
+        # stays within v_max: a cruising move (F(v_max - vmx) <= L) gets x = v_max - vmx
+        np.logical_not(r0, out=r0)
+        x *= r0
+        np.fmin(x, np.subtract(vmax, vmx, out=f("t1")), out=x)
 
-        quad = ~(regime0 | cruise)
-        o_du[...] = np.where(cruise, du_f, np.where(quad, g_up + x, g_up))
-        o_dd[...] = np.where(cruise, dd_f, np.where(quad, g_dn + x, g_dn))
-        o_vp[...] = np.where(cruise, vmax, np.where(quad, vmx + x, vmx))
-        o_hu[...] = np.where(regime0, np.where(g_up > 0, h_ramp, 0.0), np.minimum(h, 2.0 * o_du / a))
-        o_hd[...] = np.where(regime0, np.where(g_dn > 0, h_ramp, 0.0), np.minimum(h, 2.0 * o_dd / a))
-        np.maximum(o_du / a - o_hu / 2.0, 0.0, out=o_ta)
-        np.maximum(o_dd / a - o_hd / 2.0, 0.0, out=o_td)
-        np.copyto(o_tc, t_cruise)
+        du = np.subtract(vmx, v0, out=o_du)     # g_up, g_dn: one is 0, the other g (exactly)
+        du += x
+        dd = np.subtract(vmx, v1, out=o_dd)
+        dd += x
+        vp = np.add(vmx, x, out=o_vp)
+        np.minimum(vp, vmax, out=vp)
+        half = f("t1")
+        for dv, hs, ts in ((du, o_hu, o_ta), (dd, o_hd, o_td)):
+            np.multiply(dv, ia, out=ts)                      # dv / a
+            np.multiply(ts, 2.0, out=hs)
+            np.minimum(hs, h, out=hs)                        # min(h, 2 dv / a)
+            np.fmin(hs, h_ramp, out=hs)                      # ... and h' in regime 0
+            np.multiply(hs, 0.5, out=half)
+            ts -= half                                       # dv / a - hs / 2
+            np.maximum(ts, 0.0, out=ts)
+        if hold is not None:
+            t_cruise += hold
+        np.add(o_ta, o_hu, out=o_dur)                        # the duration: the five phases
+        o_dur += t_cruise
+        o_dur += o_hd
+        o_dur += o_td
+
+
+def _quad_root(k, L, ramp, vmx, h, vh, ahh, ia, out, t1, t2, t3, vmn=None, g=None):
+    """x >= 0 with A x^2 + B x + C = L on piece ``k`` of F (a scalar, or one per move; see
+    _QUAD_TABLE), written into ``out`` (t1 .. t3: scratch). ``vmn`` and ``g`` enter only the short
+    / short piece: pass them where k may be 0."""
+    cA, cB, cBh, cBn, cC, cCv, cCa, cCg = _QUAD_TABLE[:, k]
+    B = np.multiply(vmx, ia, out=t1)                    # B = B_k vmx / a + B'_k h [+ B''_k vmn / a]
+    B *= cB
+    B += np.multiply(h, cBh, out=t2)
+    C = np.multiply(ramp, cC, out=out)                  # C = C_k ramp + C'_k vmx h + C''_k a h^2
+    C += np.multiply(vh, cCv, out=t2)                   #     [+ C'''_k g vmx / a]
+    C += np.multiply(ahh, cCa, out=t2)
+    if vmn is not None:
+        C += cCg * g * vmx * ia
+        B += cBn * vmn * ia
+    R = np.subtract(L, C, out=out)
+    np.maximum(R, 0.0, out=R)
+    # x = 2 R / (B + sqrt(B^2 + 4 A R)), the root that keeps its precision when A R << B^2
+    den = np.multiply(R, ia, out=t2)
+    den *= 4.0 * cA
+    den += np.multiply(B, B, out=t3)
+    np.sqrt(den, out=den)
+    den += B
+    x = np.divide(R, den, out=R)                        # 0 / 0 (NaN) only where R = 0
+    x *= 2.0
+    return np.fmax(x, 0.0, out=x)
+
+
+def _peak_other_pieces(L, ramp, vmx, vmn, g, a, h, ia):
+    """x of the moves whose peak lies left of x_hi (a side short): the piece k from F(x_lo)
+    (low side full from x_lo = max(a h / 2 - g, 0)), then its root. A subset: allocates."""
+    vh = vmx * h
+    ahh = a * h * h
+    x_lo = np.maximum(a * h / 2.0 - g, 0.0)
+    f_lo = ramp + (vh / 2.0 - ahh / 24.0) + x_lo * ((11.0 / 6.0) * x_lo * ia + 3.0 * vmx * ia + h / 2.0)
+    k = (L >= f_lo).astype(np.intp)                     # 1: full / short, 0: short / short
+    n = len(L)
+    return _quad_root(k, L, ramp, vmx, h, vh, ahh, ia, *(np.empty(n) for _ in range(4)), vmn=vmn, g=g)
+
+
+#: F(x), the distance of a move whose peak is vmx + x, is piecewise quadratic in x: each side is
+#: "full" (its half-blend is h) once g_s + x >= a h / 2, else "short" (the side is a half-blend
+#: of 2 (g_s + x) / a alone). One side starts at vmn and must gain g (the "low" side), the other
+#: at vmx (gains 0; the "high" side): the low side is full from x_lo = max(a h / 2 - g, 0), the
+#: high side from x_hi = a h / 2 >= x_lo. With a side full: A x^2 + B x + C, A = 1 / (2 a),
+#: B = vmx / a + h / 2, C = g_s (v_s + vmx) / (2 a) + vmx h / 2 - a h^2 / 24; short: A = 4 / (3 a),
+#: B = 2 (4 vmx - v_s) / (3 a), C = 2 g_s (v_s + 2 vmx) / (3 a). Summed, for (low, high) short /
+#: short (k = 0), full / short (1), full / full (2), and F at the two break points:
+#:   F(x_hi) = ramp + 2 vmx h + 2 a h^2 / 3
+#:   F(x_lo) = ramp + vmx h / 2 - a h^2 / 24 + x_lo (11 x_lo / (6 a) + 3 vmx / a + h / 2)
+#: Coefficients per piece k (columns): A = A_k / a, B = B_k vmx / a + B'_k h + B''_k vmn / a,
+#: C = C_k ramp + C'_k vmx h + C''_k a h^2 + C'''_k g vmx / a (the short / short
+#: C = 2 g (vmn + 2 vmx) / (3 a) = 4 ramp / 3 + 2 g vmx / (3 a)).
+_QUAD_TABLE = np.array([
+    [8.0 / 3.0, 11.0 / 6.0, 1.0],          # A_k
+    [14.0 / 3.0, 3.0, 2.0],                # B_k (x vmx / a)
+    [0.0, 0.5, 1.0],                       # B'_k (x h)
+    [-2.0 / 3.0, 0.0, 0.0],                # B''_k (x vmn / a)
+    [4.0 / 3.0, 1.0, 1.0],                 # C_k (x ramp)
+    [0.0, 0.5, 1.0],                       # C'_k (x vmx h)
+    [0.0, -1.0 / 24.0, -1.0 / 12.0],       # C''_k (x a h^2)
+    [2.0 / 3.0, 0.0, 0.0],                 # C'''_k (x g vmx / a)
+])
+
+
+def _check_ramp(L, v0, v1, vmx, a, ia, excess, offset, slack, tmp):
+    """Raise if a move of the block is too short for its speed change beyond the rounding slack:
+    FEASIBILITY_RTOL of the length plus what a few ulps of the speeds are worth in distance (two
+    close speeds in float64 fix their difference only to ~ulp(v))."""
+    np.multiply(L, FEASIBILITY_RTOL, out=slack)
+    slack += excess
+    if slack.min() >= 0:           # within the relative slack alone: the usual case
+        return
+    np.multiply(vmx, vmx, out=tmp)
+    tmp *= ia
+    tmp *= 16.0 * np.finfo(float).eps
+    slack += tmp
+    if slack.min() < 0:
+        bad = int(np.flatnonzero(slack < 0)[0])
+        raise ValueError(f"profile: move {bad + offset} cannot change speed from {v0[bad]:g} to "
+                         f"{v1[bad]:g} over {L[bad]:g} at acceleration {a[bad]:g}")
 
 
 def rest_to_rest(length, v_max, accel, blend) -> Profile:

@@ -36,9 +36,12 @@ class Progress:
         self._done = done
         self._draw()
 
-    def finish(self) -> None:
+    def finish(self, complete: bool = True) -> None:
+        """End the stage's line: at 100 percent, or (``complete=False``, work that stopped short)
+        where it got to."""
         if self.enabled and self._label:
-            self._done = self._total
+            if complete:
+                self._done = self._total
             self._draw(force=True, end=True)
         self._label = ""
 

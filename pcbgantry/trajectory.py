@@ -45,17 +45,53 @@ MOVE_BLOCK = 8192
 SAMPLE_BLOCK = 16384
 
 
-def _first_samples(g, rate, m):
-    """For times g, the first sample index k with k / rate >= g (k / rate as np.arange(m) / rate
-    computes it; the same answer as np.searchsorted(t, g, side="left")), clipped to [0, m]."""
-    k = np.multiply(g, rate)
-    np.ceil(k, out=k)
-    # g * rate is within an ulp, so the ceiling is at most one off either way: fix it up
-    # (g >= 0, so k - 1 = -1 never passes the first test)
-    k -= (k - 1.0) / rate >= g
-    k += k / rate < g
-    np.minimum(k, float(m), out=k)
-    return k.astype(np.intp)
+class _Work:
+    """The scratch arrays of ``sample``, allocated once per call and reused by every block (fresh
+    temporaries of a block's size cost a page fault per 4 KiB on first touch)."""
+
+    def __init__(self, n_moves):
+        b = min(MOVE_BLOCK, n_moves)
+        self.table = np.empty(25 * b)                    # (5, 5, b): g, s0, v0, c2, c3 by phase
+        self.first = np.empty(5 * b, dtype=np.intp)      # first sample of each piece, by phase
+        self.fm = np.empty(b + 1, dtype=np.intp)         # first sample of each move
+        self.joint = np.empty((6, b))                    # per move: dq/ds (3), q at start (3)
+        self.f = np.empty((2, 4 * b))                    # float scratch
+        self.mask = np.empty(4 * b, dtype=bool)
+        w = SAMPLE_BLOCK
+        self.coef = np.empty((5, w))                     # per sample: dt, s0, v0, c2, c3
+        self.path = np.empty((4, w))                     # per sample: s, v, a, jerk
+        self.jq = np.empty((6, w))                       # per sample: its move's ``joint``
+        self.tmp = np.empty(w)
+        self.piece = np.empty(w, dtype=np.intp)
+        self.move = np.empty(w, dtype=np.intp)
+
+
+def _first_samples(g, rate, m, out, ws):
+    """For times g (any shape, at most 4 * MOVE_BLOCK), the first sample index k with
+    k / rate >= g (k / rate as np.arange(m) / rate computes it; the same answer as
+    np.searchsorted(t, g, side="left")), clipped to [0, m], into ``out`` (intp, g's shape)."""
+    n = g.size
+    x, c = ws.f[0, :n].reshape(g.shape), ws.f[1, :n].reshape(g.shape)
+    near = ws.mask[:n].reshape(g.shape)
+    np.multiply(g, rate, out=x)
+    np.ceil(x, out=c)
+    # the ceiling of x = g * rate is the answer unless x lies within a few ulps of an integer
+    # (the rounding of g * rate and of k / rate can then put it one off either way): flag
+    # |x - c + 1/2| > 1/2 - tol and check those exactly
+    x -= c
+    x += 0.5
+    np.abs(x, out=x)
+    np.greater(x, 0.5 - 8.0 * np.finfo(float).eps * (m + 2.0), out=near)
+    if near.any():
+        i = np.flatnonzero(near)
+        gi = np.ravel(g)[i]
+        ci = c.reshape(-1)[i]
+        ci -= (ci - 1.0) / rate >= gi            # (g >= 0: k - 1 = -1 never passes)
+        ci += ci / rate < gi
+        c.reshape(-1)[i] = ci
+    np.minimum(c, float(m), out=c)
+    np.copyto(out, c, casting="unsafe")
+    return out
 
 
 def _last_live_piece(p):
@@ -69,57 +105,18 @@ def _last_live_piece(p):
     return 0
 
 
-def _piece_coefficients(p, t_start, lo, hi):
-    """What sampling needs of the pieces of moves lo .. hi - 1 (``Profile.piece_table``, the
-    same numbers), as (hi - lo, 5) arrays: global start time, path position s0, speed v0, a0 / 2
-    and j / 6."""
-    sl = slice(lo, hi)
-    ta, bu, tc, bd = p.t_accel[sl], p.blend_up[sl], p.t_cruise[sl], p.blend_down[sl]
-    a, vp, ve, ts = p.accel[sl], p.v_peak[sl], p.v_entry[sl], t_start[sl]
-    n = hi - lo
-    g, s0, v0, c2, c3 = (np.empty((n, 5)) for _ in range(5))
-    t2 = ta + bu                                        # local phase starts, then global
-    t3 = t2 + tc
-    g[:, 0] = ts
-    np.add(ts, ta, out=g[:, 1])
-    np.add(ts, t2, out=g[:, 2])
-    np.add(ts, t3, out=g[:, 3])
-    np.add(ts, t3 + bd, out=g[:, 4])
-    v0[:, 0] = ve
-    np.subtract(vp, a * bu / 2.0, out=v0[:, 1])
-    v0[:, 2] = vp
-    v0[:, 3] = vp
-    np.subtract(vp, a * bd / 2.0, out=v0[:, 4])
-    ah = a / 2.0
-    c2[:, 0] = ah
-    c2[:, 1] = ah
-    c2[:, 2] = 0.0
-    c2[:, 3] = 0.0
-    np.negative(ah, out=c2[:, 4])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        j1 = np.where(bu > 0, -a / bu, 0.0)
-        j3 = np.where(bd > 0, -a / bd, 0.0)
-    c3[:, 0] = 0.0
-    np.divide(j1, 6.0, out=c3[:, 1])
-    c3[:, 2] = 0.0
-    np.divide(j3, 6.0, out=c3[:, 3])
-    c3[:, 4] = 0.0
-    s0[:, 0] = 0.0
-    s0[:, 1] = ve * ta + a * ta * ta / 2.0
-    np.add(s0[:, 1], v0[:, 1] * bu + a * bu * bu / 2.0 + j1 * bu * bu * bu / 6.0, out=s0[:, 2])
-    np.add(s0[:, 2], vp * tc, out=s0[:, 3])
-    np.add(s0[:, 3], vp * bd + j3 * bd * bd * bd / 6.0, out=s0[:, 4])
-    return g, s0, v0, c2, c3
-
-
 def sample(plan, machine, rate_hz: float) -> Trajectory:
     """Sample ``plan`` at ``rate_hz`` from t = 0 to its cycle time (samples k / rate_hz).
 
-    Sample k belongs to the last piece (of positive duration) starting at or before k / rate_hz.
-    Worked in blocks of ``MOVE_BLOCK`` moves: per block the pieces (``Profile.piece_table``) and
-    each piece's first sample (from the rate, in closed form); then per ``SAMPLE_BLOCK`` samples
-    the path polynomial s(t) and its rates once, and each joint as q = q(start) + (dq/ds) s
-    (the gantry's joints are linear in the machine position)."""
+    Sample k belongs to the move starting last at or before k / rate_hz, and in it to the last
+    piece (of positive duration) starting at or before k / rate_hz. Worked in blocks of
+    ``MOVE_BLOCK`` moves: per block the first sample of each move and, for the moves that get
+    one, their pieces (``Profile.sampling_table``, stored phase by phase) and each piece's first
+    sample, in closed form from the rate; then per ``SAMPLE_BLOCK`` samples the piece of each
+    sample (a cumulative count of piece starts; or, where pieces hold many samples, laid out by
+    np.repeat), one gather of its coefficients, the path polynomial s(t) and its rates once, and
+    the twelve joint outputs in one broadcast product q = q(start) + (dq/ds) s (the gantry's
+    joints are linear in the machine position)."""
     rate = float(rate_hz)
     if not (np.isfinite(rate) and rate > 0):
         raise InputError(f"sample rate {rate_hz} Hz: must be a positive number")
@@ -134,95 +131,139 @@ def sample(plan, machine, rate_hz: float) -> Trajectory:
 
     p = plan.profile
     t_start = plan.t_start
-    last_live = _last_live_piece(p)
+    live_move, live_phase = divmod(_last_live_piece(p), 5)
     # dq/ds per unit machine direction, (3 directions, 3 joints): joint_rates is linear (a
     # constant Jacobian, as for the gantry), so one call on the unit vectors gives it
     rates = k.joint_rates(np.eye(3)) / 1000.0           # m of joint per mm of path
-    out = np.empty((4, 3, m))                           # q and its 3 derivatives, per joint
+    # q and its 3 derivatives, per joint; zeroed lazily by the kernel (calloc): rates of a joint
+    # that a block's moves leave at rest (the head's, on a job at one height) are not written
+    out = np.zeros((4, 3, m))
     move_out = np.empty(m, dtype=np.int32)
-    carry = 0                                           # running max of first-sample indices
-    move_of_piece = np.repeat(np.arange(MOVE_BLOCK), 5)
+    ws = _Work(n)
+    carry = 0                                           # first sample of the block's move 0
     for lo in range(0, n, MOVE_BLOCK):
         hi = min(lo + MOVE_BLOCK, n)
-        g, s0, v0, c2, c3 = _piece_coefficients(p, t_start, lo, hi)
-        first = np.empty(5 * (hi - lo) + 1, dtype=np.intp)
-        first[:-1] = _first_samples(g.ravel(), rate, m)
-        first[-1] = _first_samples(t_start[hi:hi + 1], rate, m)[0] if hi < n else m
+        nb = hi - lo
+        # first sample of each move (and of the next block), nondecreasing; none after the
+        # last live move
+        fm = ws.fm[:nb + 1]
+        _first_samples(t_start[lo:hi + 1], rate, m, fm[:len(t_start[lo:hi + 1])], ws)
+        if hi == n:
+            fm[-1] = m
+        fm[0] = max(fm[0], carry)
+        np.maximum.accumulate(fm, out=fm)
+        if hi > live_move:
+            fm[max(live_move + 1 - lo, 0):] = m
+        carry = int(fm[-1])
+        # the moves of the block that get a sample (move 0 and the last live move always): only
+        # their pieces are worked out
+        has = np.greater(fm[1:], fm[:-1], out=ws.mask[:nb])
         if lo == 0:
-            first[0] = 0
-        if 5 * hi > last_live:                          # nothing after the last live piece
-            first[max(last_live + 1 - 5 * lo, 0):] = m
-        np.maximum.accumulate(first, out=first)         # guard against a 1-ulp step back
-        np.maximum(first, carry, out=first)
-        carry = int(first[-1])
-        if first[0] == first[-1]:
+            has[0] = True
+        if lo <= live_move < hi:
+            has[live_move - lo] = True
+        nsel = int(np.count_nonzero(has))
+        if nsel == 0 or fm[0] == fm[-1]:
             continue
-        g, s0, v0, c2, c3 = g.ravel(), s0.ravel(), v0.ravel(), c2.ravel(), c3.ravel()
-        # per move: joint position at the move's start (m) and dq/ds (m per mm of path)
-        q_start = (k.inverse(plan.start[lo:hi]) / 1000.0).T.copy()
-        ub = plan.u[lo:hi]
-        uq = np.zeros((3, hi - lo))
+        if nsel > nb // 2:
+            sel, ns, fms = slice(lo, hi), nb, fm
+        else:
+            sel = np.flatnonzero(has) + lo
+            ns, fms = nsel, np.append(fm[sel - lo], fm[-1])
+        # pieces phase by phase: table[q, ph, i] is quantity q of piece ph of move i
+        table = ws.table[:25 * ns].reshape(5, 5, ns)
+        p.sampling_table(sel, t_start, table.transpose(0, 2, 1), ws.f[0, :ns], ws.f[1, :ns])
+        first = ws.first[:5 * ns].reshape(5, ns)
+        first[0] = fms[:-1]                             # a move's piece 0 starts with it
+        _first_samples(table[0, 1:], rate, m, first[1:], ws)
+        np.minimum(first[1:], fms[1:], out=first[1:])   # (guard: none after the next move's)
+        if lo <= live_move < hi:                        # nothing after the last live piece
+            pos = live_move - lo if isinstance(sel, slice) else int(np.searchsorted(sel, live_move))
+            first[live_phase + 1:, pos] = m
+        # per move: dq/ds (m per mm of path) and the joint position at the move's start (m)
+        joint = ws.joint[:, :ns]
+        ub = plan.u[sel]
+        joint[:3] = 0.0
         for i in range(3):
             for c in range(3):
                 if rates[c, i] != 0.0:
-                    uq[i] += ub[:, c] * rates[c, i]
-        for c0 in range(int(first[0]), int(first[-1]), SAMPLE_BLOCK):
-            c1 = min(c0 + SAMPLE_BLOCK, int(first[-1]))
-            # pieces pl .. ph - 1 hold samples c0 .. c1 - 1
-            pl = int(np.searchsorted(first, c0, side="right")) - 1
-            ph = int(np.searchsorted(first, c1, side="left"))
-            w = c1 - c0
-            if ph - pl > w // 16:      # few samples per piece: count piece starts, cumsum
-                starts = np.clip(first[pl + 1:ph], c0, c1)
-                starts -= c0
-                pc = np.bincount(starts, minlength=w + 1)[:w]
-                np.cumsum(pc, out=pc)
-                pc += pl
-                mc = move_of_piece.take(pc)             # the move (in the block) of each sample
-                np.add(mc, lo, out=move_out[c0:c1], casting="unsafe")
-
-                def per_piece(x):
-                    return x.take(pc)
-
-                def per_move(x):
-                    return x.take(mc)
-            else:                      # many: lay the pieces out (np.repeat is fast on runs)
-                cnt = np.diff(np.clip(first[pl:ph + 1], c0, c1))
-                mvp = move_of_piece[pl:ph]
-                move_out[c0:c1] = np.repeat(mvp + lo, cnt)
-
-                def per_piece(x):
-                    return np.repeat(x[pl:ph], cnt)
-
-                def per_move(x):
-                    return np.repeat(x.take(mvp), cnt)
-            dt = t[c0:c1] - per_piece(g)
-            jk = per_piece(c3)
-            ak = per_piece(c2)
-            vk = per_piece(v0)
-            # s = s0 + v0 dt + a0 dt^2 / 2 + j dt^3 / 6 and its derivatives
-            sv = jk * dt
-            sv += ak
-            sv *= dt
-            sv += vk
-            sv *= dt
-            sv += per_piece(s0)                         # s (path position from the move's start)
-            j3dt = jk * (3.0 * dt)
-            vel = j3dt + ak
-            vel += ak                                   # a0 + j dt / 2 (= 2 c2 + 3 c3 dt)
-            acc = vel + j3dt                            # a0 + j dt
-            vel *= dt
-            vel += vk                                   # v
-            jk *= 6.0                                   # jerk
-            for i in range(3):                          # per joint (3), not per sample
-                ui = per_move(uq[i])
-                np.multiply(ui, sv, out=out[0, i, c0:c1])
-                out[0, i, c0:c1] += per_move(q_start[i])
-                np.multiply(ui, vel, out=out[1, i, c0:c1])
-                np.multiply(ui, acc, out=out[2, i, c0:c1])
-                np.multiply(ui, jk, out=out[3, i, c0:c1])
+                    joint[i] += ub[:, c] * rates[c, i]
+        np.divide(k.inverse(plan.start[sel]).T, 1000.0, out=joint[3:])
+        still = [i for i in range(3) if not joint[i].any()]
+        _sample_block(t, fms, first.reshape(-1), table.reshape(5, -1), joint, ws,
+                      lo if isinstance(sel, slice) else sel, out, move_out, still)
     q, qd, qdd, qddd = out[0].T, out[1].T, out[2].T, out[3].T
     return Trajectory(t, q, qd, qdd, qddd, move_out, rate)
+
+
+def _sample_block(t, fm, first, coef, joint, ws, moves, out, move_out, still=()):
+    """The samples fm[0] .. fm[-1] - 1 of one block of ns moves, SAMPLE_BLOCK at a time. Move i
+    holds samples fm[i] .. fm[i + 1] - 1; its piece ph is column ph * ns + i of ``first`` (its
+    first sample) and of ``coef`` (5 rows: g, s0, v0, c2, c3); ``joint`` (6, ns) the moves'
+    dq/ds and start q; ``moves`` the plan row of the block's move 0 (an int), or of each of its
+    moves (an array); ``still`` the joints that no move of the block moves (their rates stay 0)."""
+    ns = len(fm) - 1
+    for c0 in range(int(fm[0]), int(fm[-1]), SAMPLE_BLOCK):
+        c1 = min(c0 + SAMPLE_BLOCK, int(fm[-1]))
+        w = c1 - c0
+        # moves ml .. mh - 1 hold samples c0 .. c1 - 1 (fm[ml] <= c0 < fm[ml + 1], fm[mh - 1] <
+        # c1 <= fm[mh])
+        ml = int(np.searchsorted(fm, c0, side="right")) - 1
+        mh = int(np.searchsorted(fm, c1, side="left"))
+        if w < 20 * (mh - ml):     # under 4 samples per piece: count piece starts, cumsum
+            st = np.subtract(first.reshape(5, ns)[:, ml:mh], c0)
+            np.clip(st, 0, w, out=st)
+            pc = np.cumsum(np.bincount(st.reshape(-1), minlength=w + 1)[:w], out=ws.piece[:w])
+            pc += 5 * ml - 1                            # the piece in time order: 5 i + ph
+            mc = np.floor_divide(pc, 5, out=ws.move[:w])
+            idx = np.multiply(pc, ns, out=pc)           # its column ph ns + i
+            idx -= np.multiply(mc, 5 * ns - 1, out=ws.tmp[:w].view(np.intp))
+            c = np.take(coef, idx, axis=1, mode="clip", out=ws.coef[:, :w])
+            jq = np.take(joint, mc, axis=1, mode="clip", out=ws.jq[:, :w])
+            if isinstance(moves, int):
+                np.add(mc, moves, out=move_out[c0:c1], casting="unsafe")
+            else:
+                np.copyto(move_out[c0:c1], moves.take(mc, mode="clip"), casting="unsafe")
+        else:                      # many: lay the pieces out (np.repeat is fast on runs)
+            cols = (np.arange(ml, mh)[:, None] + np.arange(0, 5 * ns, ns)).reshape(-1)
+            bounds = np.append(first.take(cols), fm[mh])
+            cnt = np.diff(np.clip(bounds, c0, c1))
+            c = np.repeat(coef.take(cols, axis=1), cnt, axis=1)
+            cm = np.diff(np.clip(fm[ml:mh + 1], c0, c1))
+            jq = np.repeat(joint[:, ml:mh], cm, axis=1)
+            mv = np.arange(ml + moves, mh + moves) if isinstance(moves, int) else moves[ml:mh]
+            move_out[c0:c1] = np.repeat(mv, cm)
+        dt, s0, v0, c2, c3 = c
+        np.subtract(t[c0:c1], dt, out=dt)               # dt = t - g
+        # s = s0 + v0 dt + a0 dt^2 / 2 + j dt^3 / 6 and its derivatives (Profile.pieces)
+        path = ws.path[:, :w]
+        sv, vel, acc, jerk = path
+        np.multiply(c3, dt, out=sv)
+        sv += c2
+        sv *= dt
+        sv += v0
+        sv *= dt
+        sv += s0                                        # s (path position from the move's start)
+        j3dt = np.multiply(dt, 3.0, out=ws.tmp[:w])
+        j3dt *= c3
+        np.add(j3dt, c2, out=vel)
+        vel += c2                                       # a0 + j dt / 2 (= 2 c2 + 3 c3 dt)
+        np.add(vel, j3dt, out=acc)                      # a0 + j dt
+        vel *= dt
+        vel += v0                                       # v
+        np.multiply(c3, 6.0, out=jerk)                  # jerk
+        # all 12 outputs at once: (s, v, a, jerk) x dq/ds of each joint, then + q at the start
+        blk = out[:, :, c0:c1]
+        if still:
+            for i in range(3):
+                if i in still:
+                    np.copyto(blk[0, i], jq[3 + i])
+                else:
+                    np.multiply(path, jq[i], out=blk[:, i])
+                    blk[0, i] += jq[3 + i]
+        else:
+            np.multiply(path[:, None, :], jq[None, :3, :], out=blk)
+            blk[0] += jq[3:]
 
 
 def _columns(traj: Trajectory):

@@ -371,3 +371,169 @@ def test_stepper_follows_within_pull_out_and_loses_steps_beyond():
     for k in range(1, 5):
         x, v, tq = st.step(k * 0.05, dt)
     assert st.stalled and x < 0.2
+
+
+# ---------------------------------------------------------------------------------------------
+# SYNC watchdog (communication cycle period 0x1006, abort connection option code 0x6007)
+
+
+def state402(statusword):
+    """The CiA 402 state of a statusword by canopen's own table (not ours)."""
+    from canopen.profiles.p402 import State402
+
+    return next(name for name, (mask, value) in State402.SW_MASK.items() if statusword & mask == value)
+
+
+class ClockedDrive:
+    """One DriveNode on a clock the test moves, fed raw CANopen frames; what it sends is kept."""
+
+    PERIOD_US = 2000
+
+    def __init__(self, sync_timeout_periods=3.0):
+        from pcbgantry.can.drive import DriveNode
+
+        self.now = 100.0
+        self.sent = []
+        self.drive = DriveNode(1, default_machine(), 0, lambda cid, data: self.sent.append((cid, bytes(data))),
+                               "servo", clock=lambda: self.now, sync_timeout_periods=sync_timeout_periods)
+        self.drive.boot()
+
+    def frame(self, can_id, data=b""):
+        self.drive.on_frame(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+    def sdo_write(self, index, sub, value, fmt):
+        raw = struct.pack("<" + fmt, value)
+        cmd = 0x23 | ((4 - len(raw)) << 2)  # expedited download, size indicated (CiA 301)
+        self.frame(0x601, struct.pack("<BHB", cmd, index, sub) + raw.ljust(4, b"\0"))
+        assert self.sent[-1][0] == 0x581 and self.sent[-1][1][0] == 0x60, "download not confirmed"
+
+    def enable_csp(self, cycle_period_us=PERIOD_US):
+        self.frame(0x000, bytes([0x01, 1]))  # NMT start
+        self.sdo_write(0x1006, 0, cycle_period_us, "I")
+        self.sdo_write(0x6060, 0, 8, "b")
+        for cw in (0x06, 0x07, 0x0F):
+            self.sdo_write(0x6040, 0, cw, "H")
+
+    def state(self):
+        return state402(self.drive.values[(0x6041, 0)])
+
+    def sync_every_period(self, n, controlword=0x0F):
+        """n cycles one period apart: RPDO1 (controlword, hold position 0), then SYNC, with the
+        watchdog checked just before each SYNC is due."""
+        period = self.PERIOD_US * 1e-6
+        for _ in range(n):
+            self.now += period * 0.999
+            assert not self.drive.check_sync_timeout(self.now)
+            self.now += period * 0.001
+            self.frame(0x201, struct.pack("<Hi", controlword, 0))
+            self.frame(0x080)
+
+    def emcy(self):
+        return [(int.from_bytes(d[0:2], "little"), d[2]) for cid, d in self.sent if cid == 0x081]
+
+
+def test_sync_loss_in_operation_enabled_faults_with_a_communication_emcy():
+    rig = ClockedDrive(sync_timeout_periods=3.0)
+    rig.enable_csp()
+    assert rig.state() == "OPERATION ENABLED"
+    rig.sync_every_period(500)  # SYNC keeps coming: no fault
+    assert rig.state() == "OPERATION ENABLED" and rig.emcy() == []
+    last_sync = rig.now
+    period = rig.PERIOD_US * 1e-6
+    # no SYNC from here: within 3 periods nothing happens, past them the drive faults
+    for t in (0.5, 1.0, 2.0, 2.99):
+        rig.now = last_sync + t * period
+        assert not rig.drive.check_sync_timeout(rig.now), t
+    assert rig.state() == "OPERATION ENABLED"
+    rig.now = last_sync + 3.01 * period
+    assert rig.drive.check_sync_timeout(rig.now)
+    assert rig.state() == "FAULT"
+    # EMCY: CiA 301 communication error 0x8100, error register bits 0 (generic) and 4 (communication)
+    assert rig.emcy() == [(0x8100, 0x11)]
+    assert rig.drive.values[(0x603F, 0)] == 0x8100
+    # reported once; the drive stays in FAULT until a fault reset
+    rig.now += 10 * period
+    assert not rig.drive.check_sync_timeout(rig.now) and len(rig.emcy()) == 1
+
+
+@pytest.mark.parametrize("option, state", [(0, "OPERATION ENABLED"), (2, "SWITCH ON DISABLED"),
+                                           (3, "QUICK STOP ACTIVE")])
+def test_sync_loss_reaction_follows_the_abort_connection_option_code(option, state):
+    rig = ClockedDrive(sync_timeout_periods=3.0)
+    rig.enable_csp()
+    rig.sdo_write(0x6007, 0, option, "h")  # CiA 402: 0 no action, 1 fault, 2 disable voltage, 3 quick stop
+    rig.sync_every_period(10)
+    rig.now += 4 * rig.PERIOD_US * 1e-6
+    assert rig.drive.check_sync_timeout(rig.now)
+    assert rig.state() == state
+    assert rig.emcy() == [(0x8100, 0x10)]
+
+
+def test_no_sync_watchdog_outside_operation_enabled_or_without_a_cycle_period():
+    # 0x1006 = 0: the communication cycle period is not used, so no SYNC is ever overdue
+    rig = ClockedDrive(sync_timeout_periods=3.0)
+    rig.enable_csp(cycle_period_us=0)
+    rig.sync_every_period(10)
+    rig.now += 1000.0
+    assert not rig.drive.check_sync_timeout(rig.now)
+    assert rig.state() == "OPERATION ENABLED" and rig.emcy() == []
+    # SWITCHED ON (not Operation enabled): SYNCs and then none, no fault
+    rig = ClockedDrive(sync_timeout_periods=3.0)
+    rig.enable_csp()
+    rig.sdo_write(0x6040, 0, 0x07, "H")  # disable operation
+    assert rig.state() == "SWITCHED ON"
+    rig.sync_every_period(10, controlword=0x07)
+    rig.now += 1000.0
+    assert not rig.drive.check_sync_timeout(rig.now)
+    assert rig.state() == "SWITCHED ON" and rig.emcy() == []
+    # enabled but never a SYNC: the watchdog is armed by the first SYNC, not by enabling
+    rig = ClockedDrive(sync_timeout_periods=3.0)
+    rig.enable_csp()
+    rig.now += 1000.0
+    assert not rig.drive.check_sync_timeout(rig.now)
+    assert rig.state() == "OPERATION ENABLED"
+    # leaving Operation enabled after the last SYNC disarms it
+    rig.sync_every_period(3)
+    assert rig.state() == "OPERATION ENABLED"
+    rig.sdo_write(0x6040, 0, 0x07, "H")
+    rig.now += 1000.0
+    assert not rig.drive.check_sync_timeout(rig.now)
+    assert rig.state() == "SWITCHED ON" and rig.emcy() == []
+
+
+def test_base_node402_sees_the_drive_fault_when_its_sync_stops(rig):
+    """canopen's client: enable CSP with a cycle period set, SYNC from canopen's producer, then
+    stop it. The drive (its own thread, real clock) faults with EMCY 0x8100; canopen's EMCY
+    consumer and statusword decoding say so."""
+    sim, net, raw = rig
+    drive = sim.drives[1]
+    node = remote(net, cls=BaseNode402)
+    node.TIMEOUT_SWITCH_STATE_SINGLE = node.TIMEOUT_SWITCH_STATE_FINAL = 3.0
+    node.TIMEOUT_SWITCH_OP_MODE = 2.0
+    node.nmt.state = "PRE-OPERATIONAL"
+    node.setup_402_state_machine()
+    node.sdo[0x60C2][1].raw = 5
+    node.sdo[0x60C2][2].raw = -3
+    # The cycle period declared is 20 ms, SYNC comes every 5 ms: the watchdog (5 periods, 0.1 s)
+    # then takes a stall of the shared test machine's threads for no SYNC loss.
+    node.sdo[0x1006].raw = 20000  # us
+    node.nmt.state = "OPERATIONAL"
+    node.rpdo[1]["Target position"].raw = 0
+    net.sync.start(0.005)
+    node.rpdo[1].start(0.005)
+    try:
+        node.op_mode = "CYCLIC SYNCHRONOUS POSITION"
+        node.state = "OPERATION ENABLED"
+        assert node.state == "OPERATION ENABLED"
+        n = drive.sync_count
+        assert until(lambda: drive.sync_count > n + 20)
+        assert node.state == "OPERATION ENABLED" and not node.emcy.active
+        net.sync.stop()  # the RPDOs keep coming: only the SYNC is lost
+        assert until(lambda: node.emcy.active)
+        assert node.emcy.active[0].code == 0x8100
+        # no SYNC, so no TPDO1 either: the statusword by SDO
+        assert until(lambda: state402(node.sdo[0x6041].raw) == "FAULT")
+        assert node.sdo[0x603F].raw == 0x8100
+    finally:
+        node.rpdo[1].stop()
+        net.sync.stop()

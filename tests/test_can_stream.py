@@ -18,7 +18,7 @@ from cantools.logreader import Parser
 from pcbgantry.can import protocol as p
 from pcbgantry.can.dbc import make_dbc
 from pcbgantry.can.drive import DriveSimulator
-from pcbgantry.can.stream import BusLoadError, StreamError, TrajectorySource, stream
+from pcbgantry.can.stream import FAST_WINDOW, BusLoadError, StreamError, TrajectorySource, stream
 from pcbgantry.machine import default_machine
 
 MACHINE = default_machine()
@@ -27,6 +27,8 @@ IPM = [80.0, 80.0, 400.0]
 # Watchdogs a test is not about get slack so such a stall is not mistaken for a dead drive.
 SLACK = {"heartbeat_timeout_s": 5.0, "feedback_timeout_s": 1.0}
 RT_SLACK = {"heartbeat_timeout_s": 5.0, "missing_feedback_cycles": 1000}
+# The drives' own SYNC watchdog, likewise, where a real-time test is not about it: 0.5 s at 2 ms.
+DRIVE_SLACK = {"sync_timeout_periods": 250}
 
 
 def trapezoid(d_mm: float, v: float, a: float, t: np.ndarray) -> np.ndarray:
@@ -152,16 +154,27 @@ def test_zigzag_streams_and_every_axis_ends_on_the_plan(rig, tmp_path):
     assert len(frames) == s.frames_sent + s.frames_received
     syncs = [k for k, (cid, _, _) in enumerate(frames) if cid == 0x80]
     assert len(syncs) == s.cycles + 1  # + the one that disables operation
+    # A drive answers each SYNC once, in order (with cycles in flight the answers to SYNC i may
+    # come after RPDO i + 1): the i-th TPDO1 of node n against the target latched at SYNC i.
     target = {1: None, 2: None, 3: None}
-    worst = [0.0, 0.0, 0.0]
-    answered = 0
+    latched = {1: [], 2: [], 3: []}
+    answers = {1: [], 2: [], 3: []}
     for cid, data, sig in frames:
         if 0x201 <= cid <= 0x203:
             target[cid - 0x200] = sig["target_position"]
-        elif 0x181 <= cid <= 0x183 and sig["statusword"] & 0x6F == 0x27:
-            n = cid - 0x180
-            worst[n - 1] = max(worst[n - 1], abs(sig["position_actual"] - target[n]) / IPM[n - 1])
-            answered += 1
+        elif cid == 0x80:
+            for n in latched:
+                latched[n].append(target[n])
+        elif 0x181 <= cid <= 0x183:
+            answers[cid - 0x180].append(sig)
+    worst = [0.0, 0.0, 0.0]
+    answered = 0
+    for n in (1, 2, 3):
+        assert len(answers[n]) == len(latched[n])
+        for sig, tgt in zip(answers[n], latched[n]):
+            if sig["statusword"] & 0x6F == 0x27:
+                worst[n - 1] = max(worst[n - 1], abs(sig["position_actual"] - tgt) / IPM[n - 1])
+                answered += 1
     assert answered >= 3 * s.planned_cycles
     assert max(worst) < 0.1
     # the plan's samples are what went out: RPDO1 targets of node 1 against the plan
@@ -211,7 +224,7 @@ def test_co_simulation_without_a_drive_thread():
 
 
 def test_real_time_mode_keeps_going(rig):
-    sim, bus = rig("servo")
+    sim, bus = rig("servo", **DRIVE_SLACK)
     t = np.linspace(0, 0.1, 101)
     s = stream(bus, TrajectorySource.from_arrays(t, np.c_[10 * t, 0 * t, 0 * t]), MACHINE, 0.002,
                **RT_SLACK)
@@ -276,7 +289,7 @@ def test_one_percent_of_rpdos_dropped_is_tolerated(rig, tmp_path):
 
 
 def test_late_sync_is_counted_and_tolerated(rig):
-    sim, bus = rig("servo")
+    sim, bus = rig("servo", **DRIVE_SLACK)  # late, but within the drives' SYNC watchdog
 
     def late(fb, msg):
         if msg.arbitration_id == p.SYNC_COB_ID and fb.syncs == 40:
@@ -289,6 +302,28 @@ def test_late_sync_is_counted_and_tolerated(rig):
     assert s.ok, s.reason
     assert s.deadline_misses >= 1
     assert abs(sim.drives[1].values[(0x6064, 0)] - 320) <= 1
+
+
+def test_sync_lost_past_the_drives_watchdog_faults_them_and_stops_the_stream(rig, tmp_path):
+    sim, bus = rig("servo")  # the drives' default SYNC watchdog (0x1006 is set in real time)
+
+    def stall(fb, msg):
+        if msg.arbitration_id == p.SYNC_COB_ID and fb.syncs == 40:
+            time.sleep(0.3)  # 150 cycles without SYNC
+        return True
+
+    t = np.linspace(0, 0.5, 501)
+    log = tmp_path / "stall.log"
+    s = stream(FaultyBus(bus, stall), TrajectorySource.from_arrays(t, np.c_[20 * t, 0 * t, 0 * t]), MACHINE,
+               0.002, log, **RT_SLACK)
+    assert not s.ok and s.exit_code == 1
+    assert "0x8100" in s.reason or "fault" in s.reason, s.reason
+    assert {e["node"] for e in s.emcy if e["error_code"] == "0x8100"} == {1, 2, 3}
+    assert all(d.state == "FAULT" and d.values[(0x603F, 0)] == 0x8100 for d in sim.drives.values())
+    frames = read_log(log, DB)
+    first_emcy = next(k for k, (cid, _, sig) in enumerate(frames) if cid in (0x81, 0x82, 0x83))
+    assert _cycles_between(frames, first_emcy,
+                           lambda cid, sig: 0x201 <= cid <= 0x203 and sig["controlword"] == 0x02) <= 3
 
 
 def _cycles_between(frames, first_index, pred):
@@ -306,7 +341,8 @@ def _quick_stop_index(frames):
     return next(k for k, (cid, _, sig) in enumerate(frames) if 0x201 <= cid <= 0x203 and sig["controlword"] == 0x02)
 
 
-def test_a_killed_drive_is_noticed_within_three_cycles(rig, tmp_path):
+@pytest.mark.parametrize("window", [1, FAST_WINDOW])
+def test_a_killed_drive_is_noticed_within_three_cycles(rig, tmp_path, window):
     sim, bus = rig("servo")
 
     def kill(fb, msg):
@@ -317,7 +353,7 @@ def test_a_killed_drive_is_noticed_within_three_cycles(rig, tmp_path):
     t, xyz = zigzag(legs=2)
     log = tmp_path / "kill.log"
     s = stream(FaultyBus(bus, kill), TrajectorySource.from_arrays(t, xyz), MACHINE, 0.002, log, fast=True,
-               heartbeat_timeout_s=5.0)  # the feedback watchdog is the one on test
+               fast_window=window, heartbeat_timeout_s=5.0)  # the feedback watchdog is the one on test
     assert not s.ok and s.exit_code == 1
     assert s.fault_node == 3 and "node 3" in s.reason
     frames = read_log(log, DB)
@@ -327,14 +363,18 @@ def test_a_killed_drive_is_noticed_within_three_cycles(rig, tmp_path):
     assert _cycles_between(frames, last_tpdo, lambda cid, sig: cid == 0x201 and sig["controlword"] == 0x02) <= 3
     # the log is complete up to the fault: every SYNC before it was answered by all three drives
     syncs = [k for k, (cid, _, _) in enumerate(frames) if cid == 0x80]
-    assert sum(1 for cid, _, _ in frames[:qs] if cid == 0x183) == 199
+    # drive 3 answered every SYNC it took before the power went (with cycles in flight it is
+    # killed up to window - 1 SYNCs behind the host): all of them are in the log
+    answered = sum(1 for cid, _, _ in frames[:qs] if cid == 0x183)
+    assert answered == sim.drives[3].sync_count and 200 - window <= answered <= 199
     assert sum(1 for k in syncs if k < qs) >= 200
     # the others were quick-stopped
     for n in (1, 2):
         assert sim.drives[n].state in ("SWITCH ON DISABLED", "QUICK STOP ACTIVE")
 
 
-def test_a_drive_faulting_mid_run_is_noticed_within_three_cycles(rig, tmp_path):
+@pytest.mark.parametrize("window", [1, FAST_WINDOW])
+def test_a_drive_faulting_mid_run_is_noticed_within_three_cycles(rig, tmp_path, window):
     sim, bus = rig("servo")
 
     def jam(fb, msg):
@@ -345,7 +385,7 @@ def test_a_drive_faulting_mid_run_is_noticed_within_three_cycles(rig, tmp_path):
     t, xyz = zigzag(legs=2)
     log = tmp_path / "fault.log"
     s = stream(FaultyBus(bus, jam), TrajectorySource.from_arrays(t, xyz), MACHINE, 0.002, log, fast=True,
-               following_error_mm=0.5, **SLACK)
+               fast_window=window, following_error_mm=0.5, **SLACK)
     assert not s.ok and s.exit_code == 1
     assert s.fault_node == 1, s.reason
     assert "0x8611" in s.reason or "fault" in s.reason
@@ -361,8 +401,8 @@ def test_a_drive_faulting_mid_run_is_noticed_within_three_cycles(rig, tmp_path):
     before = frames[:first_fault]
     n_sync = sum(1 for cid, _, _ in before if cid == 0x80)
     assert n_sync >= 60
-    for cid in (0x181, 0x182, 0x183):
-        assert n_sync - 1 <= sum(1 for c, _, _ in before if c == cid) <= n_sync
+    for cid in (0x181, 0x182, 0x183):  # but for the SYNCs still in flight
+        assert n_sync - window <= sum(1 for c, _, _ in before if c == cid) <= n_sync
     for n in (2, 3):
         assert sim.drives[n].state in ("SWITCH ON DISABLED", "QUICK STOP ACTIVE")
 

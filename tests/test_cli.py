@@ -147,4 +147,8 @@ def test_kicad_board_from_corpus_plans(tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["coverage"]["coverage"] >= 0.98 and s["coverage"]["spill"] <= 0.01
+    # the job's figures are the print layer's own (one print layer here)
+    tp = next(l["toolpaths"] for l in s["layers"] if l["op"] == "print")
+    assert s["coverage"]["coverage"] == pytest.approx(tp["coverage"])
+    assert s["coverage"]["spill"] == pytest.approx(tp["spill_fraction"])
     assert s["travel_ordering"]["after_mm"] <= s["travel_ordering"]["before_mm"]

@@ -2,6 +2,8 @@
 python-can's `virtual` interface (the SocketCAN path is in test_socketcan_vm.py)."""
 
 import json
+import re
+import sys
 import threading
 
 import cantools
@@ -77,3 +79,26 @@ def test_bad_bus_is_an_input_error(capsys):
     rc = cli.main(["stream", str(DRILL), "--interface", "no-such-interface", "--channel", "x", "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("pcbgantry: error:")
+
+
+def _stream_cli(channel, capsys, monkeypatch, *extra):
+    """`pcbgantry stream --fast` with stderr taken for a terminal (where progress is drawn)."""
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    rc = cli.main(["stream", str(DRILL), "--interface", "virtual", "--channel", channel, "--fast", *extra])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    return out
+
+
+def test_stream_shows_progress_on_stderr(drives, capsys, monkeypatch):
+    out = _stream_cli(drives, capsys, monkeypatch)
+    cycles = int(re.search(r"^cycles (\d+)/(\d+)", out.out, re.M).group(2))  # the summary, on stdout
+    bar = re.findall(rf"\rstream {cycles} cycles\s+\[#*\s*\]\s+([\d.]+)%", out.err)
+    assert bar and float(bar[-1]) == 100.0, out.err
+    assert "\r" not in out.out and "stream " not in out.out
+
+
+def test_stream_quiet_shows_no_progress(drives, capsys, monkeypatch):
+    out = _stream_cli(drives, capsys, monkeypatch, "--quiet")
+    assert "\r" not in out.err and "%" not in out.err
+    assert re.search(r"^cycles \d+/\d+", out.out, re.M)

@@ -50,17 +50,23 @@ def test_report_files_and_summary_contract(tmp_path):
 
 
 def test_dynamics_csv_force_matches_newton(tmp_path):
-    """F3 in dynamics.csv against m3 q3'' + v3 q3' + m3 g computed here from its own columns."""
+    """F3 in dynamics.csv against m3 q3'' + v3 q3' + m3 g computed here from its own columns, to
+    the rounding of the columns (half a unit of each one's last decimal)."""
+    from pcbgantry.analysis import CSV_DECIMALS
+
     out = tmp_path / "rep"
     assert run("report", *TOP, "-o", out, "--quiet", "--rate", "500").returncode == 0
     d = np.genfromtxt(out / "dynamics.csv", delimiter=",", names=True)
+    assert np.allclose(np.diff(d["t_s"]), 1 / 500)
     m = default_machine()
-    m3, v3 = m.carried_mass_kg(2), m.axes[2].viscous_Ns_m
-    F3 = m3 * d["qdd3_mm_s2"] / 1e3 + v3 * d["qd3_mm_s"] / 1e3 + m3 * m.gravity_m_s2
-    assert np.allclose(d["F3_N"], F3, rtol=1e-7, atol=1e-9)
-    M1 = m.carried_mass_kg(0)
-    F1 = M1 * d["qdd1_mm_s2"] / 1e3 + m.axes[0].viscous_Ns_m * d["qd1_mm_s"] / 1e3
-    assert np.allclose(d["F1_N"], F1, rtol=1e-7, atol=1e-9)
+    half = {u: 0.5 * 10.0 ** -k for u, k in CSV_DECIMALS.items()}
+    for k in (0, 2):
+        M, V = m.carried_mass_kg(k), m.axes[k].viscous_Ns_m
+        G = M * m.gravity_m_s2 if k == 2 else 0.0
+        F = M * d[f"qdd{k + 1}_mm_s2"] / 1e3 + V * d[f"qd{k + 1}_mm_s"] / 1e3 + G
+        tol = half["N"] + (M * half["mm_s2"] + V * half["mm_s"]) / 1e3
+        assert np.abs(d[f"F{k + 1}_N"] - F).max() <= tol * (1 + 1e-9)
+        assert np.abs(d[f"F{k + 1}_N"]).max() > 100 * tol  # the check is not vacuous
 
 
 def test_report_from_plan_directory(tmp_path):
@@ -164,3 +170,57 @@ def test_energy_balance_on_a_real_plan(profile):
     potential = np.array([0.0, 0.0, Mk[2] * m.gravity_m_s2 * dz])
     viscous = V * (weight[:, None] * qd * qd).sum(0)
     assert work == pytest.approx(kinetic + potential + viscous, rel=1e-6, abs=1e-12)
+
+
+def test_peaks_hold_at_a_coarse_rate():
+    """At 50 Hz the samples miss most accelerations; the knots do not. The peak force on X
+    against a hand form of the profile (Fig. 5): per move, |F_x| = |M a u_x + V v u_x| is largest
+    at the phase ends: v_entry and v_entry + a t_accel under +a, v_peak - a h_down / 2 and v_exit
+    under -a (the blends only lower |a|)."""
+    from pcbgantry.dynamics import LoadStats
+
+    m = default_machine()
+    job = run_plan([str(p) for p in TOP], m, PlanOptions())
+    p, u = job.plan.profile, job.plan.u[:, 0]
+    Mx, Vx = m.carried_mass_kg(0), m.axes[0].viscous_Ns_m
+    a = p.accel / 1e3
+    cands = [(a, p.v_entry), (a, p.v_entry + p.accel * p.t_accel), (-a, p.v_peak - p.accel * p.blend_down / 2),
+             (-a, p.v_exit), (0 * a, p.v_peak)]
+    live = [p.t_accel > 0, p.t_accel > 0, p.t_decel > 0, p.t_decel > 0, np.ones(len(u), bool)]
+    hand = max(np.abs(Mx * acc * u + Vx * v / 1e3 * u)[ok].max() for (acc, v), ok in zip(cands, live))
+    an = analyse(job, rate_hz=50.0)
+    got = an.axis_summary()[0]["peak_force_N"]
+    assert got == pytest.approx(hand, rel=1e-9)
+    sampled = LoadStats().add(an.loads()).summary()[0]["peak_force_N"]
+    assert sampled < (1 - 1e-3) * hand  # the samples alone miss it
+
+
+def test_block_pass_equals_one_pass():
+    """The report's statistics, gathered in blocks, against np.trapezoid and max over all samples."""
+    import pcbgantry.analysis as A
+
+    job = run_plan([str(p) for p in TOP], default_machine(), PlanOptions())
+    one = analyse(job, rate_hz=400.0)
+    L = one.loads()
+    old = A.BLOCK_SAMPLES
+    try:
+        A.BLOCK_SAMPLES = 777
+        blocks = analyse(job, rate_hz=400.0)
+    finally:
+        A.BLOCK_SAMPLES = old
+    s, t = blocks.axis_summary(), L.t
+    for k in range(3):
+        assert s[k]["energy_mech_J"] == pytest.approx(np.trapezoid(L.power_mech_W[:, k], t), rel=1e-12, abs=1e-15)
+        assert s[k]["rms_current_A"] == pytest.approx(
+            np.sqrt(np.trapezoid(L.current_A[:, k] ** 2, t) / (t[-1] - t[0])), rel=1e-12)
+        assert s[k]["peak_force_N"] >= np.abs(L.force_N[:, k]).max()
+        assert s[k] == pytest.approx(one.axis_summary()[k])
+
+
+def test_default_rate_follows_the_blend():
+    from pcbgantry.analysis import default_rate_hz
+
+    job = run_plan([str(p) for p in TOP], default_machine(), PlanOptions())
+    assert default_rate_hz(job.plan) == 400.0  # 2 samples per 5 ms half-blend
+    job2 = run_plan([str(p) for p in TOP], default_machine(), PlanOptions(blend_s=0.02))
+    assert default_rate_hz(job2.plan) == 100.0

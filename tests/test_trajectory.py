@@ -21,22 +21,27 @@ def plan_and_machine():
     return plan_moves(program(np.random.default_rng(0)), m), m
 
 
-def test_positions_match_the_profile_and_ik(plan_and_machine):
+@pytest.mark.parametrize("rate", [5000.0, 7.0])
+def test_positions_match_the_profile_and_ik(plan_and_machine, rate):
     plan, m = plan_and_machine
-    tr = sample(plan, m, 5000.0)
-    assert len(tr) == int(np.floor(plan.cycle_time * 5000.0)) + 1
-    np.testing.assert_allclose(tr.t, np.arange(len(tr)) / 5000.0)
+    tr = sample(plan, m, rate)
+    assert len(tr) == int(np.floor(plan.cycle_time * rate)) + 1
+    np.testing.assert_allclose(tr.t, np.arange(len(tr)) / rate)
     # independent evaluation: find the move by searchsorted into t_start, evaluate the profile
     i = np.searchsorted(plan.t_start, tr.t, side="right") - 1
+    np.testing.assert_array_equal(tr.move, i)
+    if rate < 10:   # the sparse case: most moves get no sample (sampling skips their pieces)
+        assert len(np.unique(i)) < 0.5 * len(plan)
     s, v, a, j = plan.profile.evaluate(i, tr.t - plan.t_start[i])
     xyz = plan.start[i] + plan.u[i] * s[:, None]
     q_ref = (xyz - [15.0, 0, 0]) / 1000.0      # q1 = X - d, q2 = Y, q3 = Z, in m
     np.testing.assert_allclose(tr.q, q_ref, atol=1e-12)
     np.testing.assert_allclose(tr.qd, plan.u[i] * v[:, None] / 1000, atol=1e-9)
     np.testing.assert_allclose(tr.qdd, plan.u[i] * a[:, None] / 1000, atol=1e-6)
-    # start and end where the program starts and ends
+    # start where the program starts (and, sampled densely, end where it ends)
     np.testing.assert_allclose(tr.q[0], (plan.start[0] - [15, 0, 0]) / 1000, atol=1e-15)
-    np.testing.assert_allclose(tr.q[-1], (plan.end[-1] - [15, 0, 0]) / 1000, atol=1e-9)
+    if rate > 1000:
+        np.testing.assert_allclose(tr.q[-1], (plan.end[-1] - [15, 0, 0]) / 1000, atol=1e-9)
 
 
 def test_velocity_integrates_to_position(plan_and_machine):

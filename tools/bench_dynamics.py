@@ -15,6 +15,7 @@ import dataclasses
 import os
 import time
 
+import _checkout  # noqa: F401, E402 - this checkout first on sys.path
 import numpy as np
 
 from pcbgantry import dynamics as dyn

@@ -20,6 +20,7 @@ import time
 import tracemalloc
 from pathlib import Path
 
+import _checkout  # noqa: F401, E402 - this checkout first on sys.path
 from pcbgantry.board.gcode import parse_gcode, read_gcode
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import _checkout  # noqa: F401 - this checkout first on sys.path
+
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("PCBGANTRY_CORPUS", ROOT.parent / "shared" / "corpus"))
 

@@ -25,9 +25,9 @@ import sys
 import time
 import tracemalloc
 
+import _checkout  # noqa: F401, E402 - this checkout first on sys.path
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from pcbgantry.machine import default_machine  # noqa: E402
 from pcbgantry.movetable import PRINT, Moves  # noqa: E402

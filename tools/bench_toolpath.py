@@ -13,6 +13,7 @@ import json
 import time
 from pathlib import Path as FsPath
 
+import _checkout  # noqa: F401, E402 - this checkout first on sys.path
 import numpy as np
 import shapely
 

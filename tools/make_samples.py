@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import _checkout  # noqa: F401 - this checkout first on sys.path
+
 OUT = Path(__file__).resolve().parents[1] / "samples" / "blinky"
 GCODE = Path(__file__).resolve().parents[1] / "samples" / "gcode"
 

@@ -30,6 +30,7 @@ import shapely.affinity
 from shapely.geometry.base import BaseGeometry
 
 from ..errors import InputError
+from ..parallel import both, geos_map
 from .detect import looks_like_gerber
 from .layer import Draws, Layer
 
@@ -388,7 +389,7 @@ def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
             for a in np.unique(s_ap):
                 m = s_ap == a
                 r = ap_width[a] / 2
-                geoms[m] = shapely.buffer(lines[m], r, quad_segs=circle_quad_segs(r, f.tol))
+                geoms[m] = geos_map(shapely.buffer, lines[m], r, quad_segs=circle_quad_segs(r, f.tol))
             for run in np.unique(s_run):
                 draw_parts[run].extend(geoms[s_run == run])
 
@@ -446,8 +447,10 @@ def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
     # ---- polarity in file order
     dark, pads = _Canvas(), _Canvas()
     for run in range(n_runs):
-        p = _union(pad_parts[run])
-        whole = _union(pad_parts[run] + draw_parts[run]) if draw_parts[run] else p
+        if draw_parts[run]:
+            whole, p = both(lambda: _union(pad_parts[run] + draw_parts[run]), lambda: _union(pad_parts[run]))
+        else:
+            whole = p = _union(pad_parts[run])
         if whole.is_empty:
             continue
         if f.run_dark[run]:

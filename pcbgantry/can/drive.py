@@ -12,6 +12,10 @@ Entry points:
 - ``run_drive_sim(bus, nodes, machine, motor_model, stop_event)``: what ``pcbgantry drive-sim``
   calls; returns when ``stop_event`` is set (the CLI sets it on SIGINT/SIGTERM).
 
+SYNC watchdog: a drive in CSP, Operation enabled, with a communication cycle period 0x1006 set
+faults (EMCY 0x8100, CiA 301 communication error; reaction by 0x6007) when no SYNC came for
+``sync_timeout_periods`` periods, judged when nothing is waiting in its receive queue.
+
 Axis dynamics sit behind one small protocol, ``AxisModel.step(target_m, dt) -> (pos_m, vel_m_s,
 torque_Nm)``, built in one place, ``make_axis_model``. The direct-dynamics simulator of
 ``pcbgantry.dynamics`` plugs in there by name ("dynamics").
@@ -35,6 +39,7 @@ from scipy.linalg import expm
 from . import protocol as p
 
 log = logging.getLogger(__name__)
+_data_frame = p.Frame.data_frame
 
 # ==============================================================================================
 # Axis models
@@ -287,6 +292,12 @@ def make_axis_model(machine, axis_index: int, motor_model: str = "auto") -> Axis
 # Object dictionary values over the EDS
 
 
+# No SYNC for this many communication cycle periods (0x1006) trips the SYNC watchdog. CANopenNode
+# uses 1.5; the default is more lenient because the host here is a Python process on a
+# general-purpose OS, whose SYNC is a few ms late now and then (design.md section 6).
+SYNC_TIMEOUT_PERIODS = 5.0
+
+
 class SdoAbort(Exception):
     def __init__(self, code: int):
         super().__init__(f"SDO abort 0x{code:08X}")
@@ -294,6 +305,7 @@ class SdoAbort(Exception):
 
 
 # Object dictionary keys (index, subindex) of the hot path, built once
+K_ABORT_CONNECTION = (p.OD_ABORT_CONNECTION, 0)
 K_COB_ID_EMCY = (p.OD_COB_ID_EMCY, 0)
 K_COB_ID_SYNC = (p.OD_COB_ID_SYNC, 0)
 K_CONTROLWORD = (p.OD_CONTROLWORD, 0)
@@ -363,7 +375,8 @@ class DriveNode:
 
     def __init__(self, node_id: int, machine, axis_index: int, send: Callable[[int, bytes], None],
                  motor_model: str = "auto", eds: str | None = None, initial_mm: float = 0.0,
-                 rpdo_loss_limit: int = 50, clock: Callable[[], float] = time.monotonic):
+                 rpdo_loss_limit: int = 50, clock: Callable[[], float] = time.monotonic,
+                 sync_timeout_periods: float = SYNC_TIMEOUT_PERIODS):
         self.node_id = node_id
         self.axis_index = axis_index
         self.machine = machine
@@ -373,6 +386,8 @@ class DriveNode:
         self.increments_per_mm = float(machine.axes[axis_index].increments_per_mm)
         self.model = make_axis_model(machine, axis_index, motor_model)
         self.rpdo_loss_limit = rpdo_loss_limit
+        self.sync_timeout_periods = sync_timeout_periods
+        self.sync_losses = 0
         self.position_m = initial_mm / 1000.0
         self.velocity_m_s = 0.0
         self.torque_Nm = 0.0
@@ -403,7 +418,9 @@ class DriveNode:
         self._qs_velocity = 0.0
         self._sdo: dict | None = None  # segmented transfer in progress
         self._next_heartbeat = math.inf
+        self._sync_deadline = math.inf  # SYNC watchdog: armed by a SYNC in Operation enabled
         self.on_reconfigure: Callable[[], None] | None = None
+        self.on_reschedule: Callable[[], None] | None = None  # a timer moved earlier (heartbeat, watchdog)
         self._rebuild()
         self._update_position_objects()
 
@@ -471,6 +488,7 @@ class DriveNode:
         else:
             us = self.values[K_CYCLE_PERIOD]
             self.period_s = us * 1e-6 if us else 0.002
+        self.cycle_period_s = self.values[K_CYCLE_PERIOD] * 1e-6  # 0 = not used: no SYNC watchdog
         self.cob_ids = frozenset([p.NMT_COB_ID, self.sync_cob_id, self.sdo_rx, *self.rpdos])
         if self.on_reconfigure is not None:
             self.on_reconfigure()
@@ -489,15 +507,60 @@ class DriveNode:
     def _schedule_heartbeat(self, now: float) -> None:
         ms = self.values[K_HEARTBEAT_TIME]
         self._next_heartbeat = now + ms / 1000.0 if ms else math.inf
+        if self.on_reschedule is not None:
+            self.on_reschedule()
 
     def poll(self, now: float) -> float:
-        """Send the heartbeat when due; return when it is next due."""
+        """Send the heartbeat when due; return when the next timer (heartbeat or SYNC watchdog)
+        is due."""
         if self.alive and now >= self._next_heartbeat:
             self._emit(p.HEARTBEAT_BASE + self.node_id, bytes([self.nmt_state]))
             ms = self.values[K_HEARTBEAT_TIME]
             # absolute schedule so the heartbeat does not drift; skip missed beats after a stall
             self._next_heartbeat = max(self._next_heartbeat + ms / 1000.0, now) if ms else math.inf
-        return self._next_heartbeat
+        return min(self._next_heartbeat, self._sync_deadline)
+
+    # ---------------------------------------------------------------- SYNC watchdog
+
+    def _arm_sync_watchdog(self) -> None:
+        """On each SYNC: in CSP, Operation enabled and NMT OPERATIONAL with a communication cycle
+        period 0x1006 set, the next SYNC is due within ``sync_timeout_periods`` periods. Armed by
+        a SYNC (not by enabling), as CANopenNode does: the host may take its time between
+        enabling a drive and the first SYNC."""
+        if (self.cycle_period_s > 0 and self.sync_timeout_periods > 0 and self.state == "OPERATION ENABLED"
+                and self.nmt_state == p.NMT_STATE_OPERATIONAL and self.values[K_MODES_DISPLAY] == p.MODE_CSP):
+            was = self._sync_deadline
+            self._sync_deadline = self._clock() + self.sync_timeout_periods * self.cycle_period_s
+            if was == math.inf and self.on_reschedule is not None:
+                self.on_reschedule()
+        else:
+            self._sync_deadline = math.inf
+
+    def check_sync_timeout(self, now: float) -> bool:
+        """Called when no frame is waiting for the drive (its receive queue is empty), so a SYNC
+        still queued behind a stalled simulator thread is never taken for a lost one. True when
+        the SYNC was lost: CiA 301 communication error EMCY 0x8100 (error register bit 4), and
+        the reaction of 0x6007 (abort connection option code): 0 none, 1 fault, 2 disable voltage,
+        3 quick stop."""
+        if now <= self._sync_deadline:
+            return False
+        self._sync_deadline = math.inf  # reported once; the next SYNC in Operation enabled re-arms it
+        if not self.alive or self.state != "OPERATION ENABLED" or self.nmt_state != p.NMT_STATE_OPERATIONAL:
+            return False  # left Operation enabled by other means since the last SYNC
+        self.sync_losses += 1
+        code, register = p.EMCY_COMMUNICATION, p.ERR_REG_COMMUNICATION
+        option = self.values[K_ABORT_CONNECTION]
+        if option == 1:
+            self._fault(code, register)  # FAULT, 0x603F and the EMCY
+            return True
+        self.values[K_ERROR_CODE] = code
+        self._emergency(code, self.values[K_ERROR_REGISTER] | register)
+        if option == 2:
+            self.state = "SWITCH ON DISABLED"
+        elif option == 3:
+            self._enter_quick_stop()
+        self._update_statusword()
+        return True
 
     def _emergency(self, code: int, register: int) -> None:
         self.values[K_ERROR_REGISTER] = register
@@ -628,6 +691,7 @@ class DriveNode:
                     else:
                         self._apply_pdo(pdo, data)
         self._cycle(self.period_s)
+        self._arm_sync_watchdog()
         if operational:
             for pdo in self._sync_tpdos:
                 if pdo.trans_type == 0:  # acyclic synchronous: on SYNC when changed
@@ -971,7 +1035,8 @@ class DriveSimulator:
 
     def __init__(self, bus: can.BusABC, nodes: Iterable[int] = p.AXIS_NODES, machine=None,
                  motor_model: str = "auto", eds: str | None = None,
-                 initial_mm: Iterable[float] | None = None, rpdo_loss_limit: int = 50):
+                 initial_mm: Iterable[float] | None = None, rpdo_loss_limit: int = 50,
+                 sync_timeout_periods: float = SYNC_TIMEOUT_PERIODS):
         if machine is None:
             from pcbgantry.machine import default_machine
 
@@ -983,7 +1048,8 @@ class DriveSimulator:
             raise ValueError(f"one node per axis: got {len(nodes)} nodes for {len(machine.axes)} axes")
         init = tuple(initial_mm) if initial_mm is not None else (0.0,) * len(nodes)
         self.drives: dict[int, DriveNode] = {
-            n: DriveNode(n, machine, i, self._send, motor_model, eds, init[i], rpdo_loss_limit)
+            n: DriveNode(n, machine, i, self._send, motor_model, eds, init[i], rpdo_loss_limit,
+                         sync_timeout_periods=sync_timeout_periods)
             for i, n in enumerate(nodes)}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -991,9 +1057,14 @@ class DriveSimulator:
         self.errors = 0
         self.frames_out = 0
         self._routes: dict[int, list[DriveNode]] = {}
+        self._rescheduled = True  # a drive's timer moved earlier: recompute the receive timeout
         for d in self.drives.values():
             d.on_reconfigure = self._route
+            d.on_reschedule = self._reschedule
         self._route()
+
+    def _reschedule(self) -> None:
+        self._rescheduled = True
 
     def _route(self) -> None:
         """COB-ID -> the drives that take it, so a frame costs one lookup, not one per node."""
@@ -1005,7 +1076,7 @@ class DriveSimulator:
 
     def _send(self, can_id: int, data: bytes) -> None:
         try:
-            self.bus.send(p.frame(can_id, data))
+            self.bus.send(_data_frame(can_id, data))
             self.frames_out += 1
         except can.CanError as e:  # a full queue or a bus-off must not kill the simulated drives
             self.errors += 1
@@ -1032,43 +1103,46 @@ class DriveSimulator:
         msg = self.bus.recv(timeout)
         while msg is not None:
             n += 1
-            for d in self._routes.get(msg.arbitration_id, ()):
-                try:
-                    d.on_frame(msg)
-                except Exception:  # noqa: BLE001 - a bad frame must never take the drive down
-                    self.errors += 1
-                    log.exception("drive %d: frame %s not handled", d.node_id, msg)
+            self._dispatch(msg)
             msg = self.bus.recv(0.0)
         now = time.monotonic()
         for d in self.drives.values():
             d.poll(now)
+            d.check_sync_timeout(now)  # the queue is empty: a SYNC that is due has not come
         return n
+
+    def _dispatch(self, msg: can.Message) -> None:
+        for d in self._routes.get(msg.arbitration_id, ()):
+            try:
+                d.on_frame(msg)
+            except Exception:  # noqa: BLE001 - a bad frame must never take the drive down
+                self.errors += 1
+                log.exception("drive %d: frame %s not handled", d.node_id, msg)
 
     def run(self, stop_event: threading.Event | None = None) -> None:
         stop_event = stop_event or self._stop
         self.boot()
         drives = list(self.drives.values())
+        recv, dispatch, monotonic = self.bus.recv, self._dispatch, time.monotonic
         nxt = 0.0
         while not stop_event.is_set() and not self._stop.is_set():
-            now = time.monotonic()
-            if now >= nxt or any(d._next_heartbeat < nxt for d in drives):  # a beat due or rescheduled
+            now = monotonic()
+            if now >= nxt or self._rescheduled:  # a timer due, or one moved earlier
+                self._rescheduled = False
                 nxt = min(d.poll(now) for d in drives)
-            timeout = min(0.05, max(0.0, nxt - now))
             try:
-                msg = self.bus.recv(timeout)
+                msg = recv(min(0.05, max(0.0, nxt - now)))
             except can.CanError as e:
                 self.errors += 1
                 log.warning("drive sim: receive failed: %s", e)
                 time.sleep(0.01)
                 continue
             if msg is None:
+                now = monotonic()
+                for d in drives:
+                    d.check_sync_timeout(now)  # nothing queued: a SYNC that is due has not come
                 continue
-            for d in self._routes.get(msg.arbitration_id, ()):
-                try:
-                    d.on_frame(msg)
-                except Exception:  # noqa: BLE001 - a bad frame must never take the drive down
-                    self.errors += 1
-                    log.exception("drive %d: frame %s not handled", d.node_id, msg)
+            dispatch(msg)
 
     def start(self) -> "DriveSimulator":
         self._stop.clear()
@@ -1095,12 +1169,16 @@ class DriveSimulator:
 
 def run_drive_sim(bus: can.BusABC, nodes: Iterable[int] = p.AXIS_NODES, machine=None,
                   motor_model: str = "auto", stop_event: threading.Event | None = None,
-                  initial_mm: Iterable[float] | None = None) -> DriveSimulator:
+                  initial_mm: Iterable[float] | None = None,
+                  sync_timeout_periods: float | None = None) -> DriveSimulator:
     """Simulate one CiA 402 drive per node on ``bus`` until ``stop_event`` is set (blocking).
 
     ``motor_model``: "auto" (each axis's motor kind), "servo", "stepper" or "dynamics".
+    ``sync_timeout_periods``: the SYNC watchdog (None: ``SYNC_TIMEOUT_PERIODS``; 0: off).
     Returns the simulator (its drives' final state) once stopped.
     """
-    sim = DriveSimulator(bus, nodes, machine, motor_model, initial_mm=initial_mm)
+    sim = DriveSimulator(bus, nodes, machine, motor_model, initial_mm=initial_mm,
+                         sync_timeout_periods=SYNC_TIMEOUT_PERIODS if sync_timeout_periods is None
+                         else sync_timeout_periods)
     sim.run(stop_event or threading.Event())
     return sim

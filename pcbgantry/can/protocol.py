@@ -78,6 +78,7 @@ OD_RPDO_MAP = 0x1600
 OD_TPDO_COMM = 0x1800
 OD_TPDO_MAP = 0x1A00
 
+OD_ABORT_CONNECTION = 0x6007  # abort connection option code: what a communication error does
 OD_ERROR_CODE = 0x603F
 OD_CONTROLWORD = 0x6040
 OD_STATUSWORD = 0x6041
@@ -150,6 +151,7 @@ def state_of(statusword: int) -> str:
 
 EMCY_ERROR_RESET = 0x0000
 EMCY_GENERIC = 0x1000
+EMCY_COMMUNICATION = 0x8100  # CiA 301: communication, generic (CANopenNode reports SYNC timeout so)
 EMCY_PDO_LENGTH = 0x8210  # PDO not processed due to length error
 EMCY_PDO_LENGTH_EXCEEDED = 0x8220
 EMCY_RPDO_TIMEOUT = 0x8250
@@ -244,33 +246,33 @@ TPDO1 = PdoLayout("TPDO1", "tx", 1, TPDO1_BASE, 1, (STATUSWORD, POSITION_ACTUAL)
 TPDO2 = PdoLayout("TPDO2", "tx", 2, TPDO2_BASE, 10, (VELOCITY_ACTUAL, TORQUE_ACTUAL))
 CSP_PDOS = (RPDO1, TPDO1, TPDO2)
 
-_RPDO1 = struct.Struct(RPDO1.struct_format)
-_TPDO1 = struct.Struct(TPDO1.struct_format)
-_TPDO2 = struct.Struct(TPDO2.struct_format)
+RPDO1_STRUCT = struct.Struct(RPDO1.struct_format)
+TPDO1_STRUCT = struct.Struct(TPDO1.struct_format)
+TPDO2_STRUCT = struct.Struct(TPDO2.struct_format)
 
 
 def pack_rpdo1(controlword: int, target_position: int) -> bytes:
-    return _RPDO1.pack(controlword & 0xFFFF, target_position)
+    return RPDO1_STRUCT.pack(controlword & 0xFFFF, target_position)
 
 
 def unpack_rpdo1(data: bytes) -> tuple[int, int]:
-    return _RPDO1.unpack(data)
+    return RPDO1_STRUCT.unpack(data)
 
 
 def pack_tpdo1(statusword: int, position_actual: int) -> bytes:
-    return _TPDO1.pack(statusword & 0xFFFF, position_actual)
+    return TPDO1_STRUCT.pack(statusword & 0xFFFF, position_actual)
 
 
 def unpack_tpdo1(data: bytes) -> tuple[int, int]:
-    return _TPDO1.unpack(data)
+    return TPDO1_STRUCT.unpack(data)
 
 
 def pack_tpdo2(velocity_actual: int, torque_actual: int) -> bytes:
-    return _TPDO2.pack(velocity_actual, torque_actual)
+    return TPDO2_STRUCT.pack(velocity_actual, torque_actual)
 
 
 def unpack_tpdo2(data: bytes) -> tuple[int, int]:
-    return _TPDO2.unpack(data)
+    return TPDO2_STRUCT.unpack(data)
 
 
 def pack_emcy(error_code: int, error_register: int, manufacturer: bytes = b"") -> bytes:
@@ -391,24 +393,56 @@ BUS_LOAD_LIMIT = 0.80  # a common ceiling for purely cyclic traffic
 # Frames
 
 
+_new_object = object.__new__
+
+
 class Frame(can.Message):
-    """A can.Message whose deep copy is cheap. python-can's ``virtual`` bus deep-copies every frame
-    for every receiver, and the generic copy of the bytearray payload was the largest single cost
-    of a cycle in fast mode; a frame holds no nested objects, so a plain copy is a deep one."""
+    """A classical data frame that is cheap to make and to copy. python-can's ``virtual`` bus
+    deep-copies every frame for every receiver, and ``can.Message.__init__`` (keyword handling,
+    checks) plus the generic ``deepcopy`` were the largest costs of a cycle in fast mode. A frame
+    holds no nested objects, so a copy of its slots (and of the payload) is a deep copy."""
 
     __slots__ = ()
 
+    @classmethod
+    def data_frame(cls, can_id: int, data: bytes = b"", timestamp: float = 0.0, channel=None,
+                   is_rx: bool = True) -> "Frame":
+        """An 11-bit data frame, its slots set directly (what ``can.Message(...)`` would set)."""
+        f = _new_object(cls)
+        f.timestamp = timestamp
+        f.arbitration_id = can_id
+        f.is_extended_id = False
+        f.is_remote_frame = False
+        f.is_error_frame = False
+        f.channel = channel
+        f.data = payload = bytearray(data)
+        f.dlc = len(payload)
+        f.is_fd = False
+        f.is_rx = is_rx
+        f.bitrate_switch = False
+        f.error_state_indicator = False
+        return f
+
     def __deepcopy__(self, memo):
-        return Frame(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
-                     is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
-                     is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
-                     data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
-                     bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
+        f = _new_object(Frame)
+        f.timestamp = self.timestamp
+        f.arbitration_id = self.arbitration_id
+        f.is_extended_id = self.is_extended_id
+        f.is_remote_frame = self.is_remote_frame
+        f.is_error_frame = self.is_error_frame
+        f.channel = self.channel
+        f.data = bytearray(self.data)
+        f.dlc = self.dlc
+        f.is_fd = self.is_fd
+        f.is_rx = self.is_rx
+        f.bitrate_switch = self.bitrate_switch
+        f.error_state_indicator = self.error_state_indicator
+        return f
 
 
 def frame(can_id: int, data: bytes = b"", **kw) -> can.Message:
     """A classical 11-bit data frame."""
-    return Frame(arbitration_id=can_id, data=data, is_extended_id=False, **kw)
+    return Frame.data_frame(can_id, data, **kw)
 
 
 # ----------------------------------------------------------------------------------------------

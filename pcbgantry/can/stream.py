@@ -4,6 +4,10 @@ Per cycle: each axis's target at that instant -> RPDO1 (controlword + target pos
 then one SYNC; the drives answer TPDO1 (statusword + position actual), checked every cycle.
 One loop does it all (canopen's separate ``rpdo.start()`` / ``sync.start()`` threads drift in
 phase), and every frame in and out goes through it, so the log is complete by construction.
+In real time the deadline's path is short: the RPDOs go out ``spin_s`` early (the drives latch
+them until SYNC), the host spins on the clock to the deadline and sends SYNC; the answers are
+checked and the next cycle's payloads packed in the time between. Jitter is the instant the SYNC
+is handed to the bus minus its absolute deadline.
 
 Watchdogs: statusword fault bit or a drive leaving Operation enabled, EMCY, heartbeat loss,
 missing feedback, following error beyond a limit. Any of them: quick stop on all axes, stop,
@@ -17,6 +21,7 @@ loop); canopen's BaseNode402 is used in the tests as the independent client of t
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import re
@@ -166,7 +171,15 @@ _EMCY_NAMES = {
     p.EMCY_PDO_LENGTH: "PDO length error",
     p.EMCY_PDO_LENGTH_EXCEEDED: "PDO length exceeded",
     p.EMCY_STEP_LOSS: "step loss",
+    p.EMCY_COMMUNICATION: "communication error, e.g. SYNC lost",
 }
+
+
+# Fast mode: cycles in flight before the host waits for the oldest one's answers. With drives on
+# another thread (or process) each wait is a hand-over (two thread wake-ups); 4 cycles per
+# hand-over instead of 1 cut the cost of a cycle by about a quarter, and a fault is still
+# noticed within 3 cycles (issue 5).
+FAST_WINDOW = 4
 
 
 def open_bus(interface: str | None = None, channel: str | None = None, **kwargs) -> can.BusABC:
@@ -191,6 +204,10 @@ def _log_channel(name) -> str:
 
 _TPDO1_DLC = p.TPDO1.dlc
 _TPDO2_DLC = p.TPDO2.dlc
+_unpack_tpdo1 = p.TPDO1_STRUCT.unpack
+_unpack_tpdo2 = p.TPDO2_STRUCT.unpack
+_pack_rpdo1 = p.RPDO1_STRUCT.pack
+_data_frame = p.Frame.data_frame
 
 
 class _Host:
@@ -222,7 +239,10 @@ class _Host:
         self.velocity = {n: 0 for n in nodes}
         self.torque = {n: 0 for n in nodes}
         self.heartbeat_t = {n: None for n in nodes}
+        self.heartbeat_timeout = math.inf
+        self.heartbeat_due = math.inf  # the oldest heartbeat + the timeout: checked once per cycle
         self.nmt_state = {n: None for n in nodes}
+        self.nmt_unexpected: tuple[int, int] | None = None  # (node, state) of a drive not OPERATIONAL
         self.bootups: list[int] = []
         self.emcy: list[tuple[int, int, int, float]] = []  # node, code, register, time
         self.sdo_reply: dict[int, bytes] = {}
@@ -233,11 +253,39 @@ class _Host:
             self.logger = None
 
     def send(self, can_id: int, data: bytes = b"") -> None:
-        msg = p.frame(can_id, data, timestamp=time.time(), channel=self.channel_name, is_rx=False)
+        msg = _data_frame(can_id, data, time.time(), self.channel_name, False)
         if self.logger is not None:
             self.logger.on_message_received(msg)  # logged as sent, even if the bus then drops it
         self.bus.send(msg)
         self.sent += 1
+
+    def send_cycle(self, rpdo_ids: Sequence[int], payloads: Sequence[bytes], sync_at: float = 0.0) -> float:
+        """One RPDO1 per axis, then SYNC, not before the perf_counter instant ``sync_at``: the
+        drives latch the RPDOs until the SYNC, so those go first and the last stretch to the
+        deadline is spun on the clock (no wake-up latency on the SYNC). The frames are logged
+        after the SYNC (no log write on the deadline's path), in the order sent, also when the
+        bus refused one. Returns the perf_counter instant the SYNC was handed to the bus."""
+        send, wall, chan = self.bus.send, time.time, self.channel_name
+        frames = []
+        try:
+            for cid, data in zip(rpdo_ids, payloads):
+                msg = _data_frame(cid, data, wall(), chan, False)
+                frames.append(msg)
+                send(msg)
+                self.sent += 1
+            clock = time.perf_counter
+            while clock() < sync_at:
+                pass
+            msg = _data_frame(p.SYNC_COB_ID, b"", wall(), chan, False)
+            frames.append(msg)
+            t_sync = clock()
+            send(msg)
+            self.sent += 1
+        finally:
+            if self.logger is not None:
+                for msg in frames:
+                    self.logger.on_message_received(msg)
+        return t_sync
 
     def pump(self, timeout: float) -> can.Message | None:
         if self.peer is None:
@@ -261,24 +309,30 @@ class _Host:
             return msg
         cid = msg.arbitration_id
         data = msg.data
-        if cid in self.tpdo1_cob:
+        n = self.tpdo1_cob.get(cid)  # the frame of every cycle first, with one lookup
+        if n is not None:
             if len(data) == _TPDO1_DLC:
-                n = self.tpdo1_cob[cid]
-                sw, pos = p.unpack_tpdo1(bytes(data))
-                self.statusword[n], self.position[n] = sw, pos
-                self.feedback[n].append((self.tpdo1_seq[n], sw, pos))
-                self.tpdo1_seq[n] += 1
+                sw, pos = _unpack_tpdo1(data)
+                self.statusword[n] = sw
+                self.position[n] = pos
+                seq = self.tpdo1_seq[n]
+                self.feedback[n].append((seq, sw, pos))
+                self.tpdo1_seq[n] = seq + 1
         elif cid in self.tpdo2_cob:
             if len(data) == _TPDO2_DLC:
                 n = self.tpdo2_cob[cid]
-                self.velocity[n], self.torque[n] = p.unpack_tpdo2(bytes(data))
+                self.velocity[n], self.torque[n] = _unpack_tpdo2(data)
         elif cid in self.hb_cob:
             n = self.hb_cob[cid]
             self.heartbeat_t[n] = time.monotonic()
+            if self.heartbeat_timeout < math.inf:  # streaming: every drive has a time by now
+                self.heartbeat_due = min(self.heartbeat_t.values()) + self.heartbeat_timeout
             state = data[0] if data else None
             if state == p.NMT_STATE_BOOTUP:
                 self.bootups.append(n)
             self.nmt_state[n] = state
+            if state not in (p.NMT_STATE_OPERATIONAL, p.NMT_STATE_BOOTUP, None):
+                self.nmt_unexpected = (n, state)
         elif cid in self.emcy_cob:
             code, reg = p.unpack_emcy(bytes(data))
             self.emcy.append((self.emcy_cob[cid], code, reg, msg.timestamp))
@@ -380,7 +434,7 @@ def _wait_state(host: _Host, node: int, want: str, timeout: float) -> int:
 
 
 def _setup_node(host: _Host, node: int, period_s: float, heartbeat_ms: int, window_inc: int,
-                start_inc: int, start_tolerance_inc: int, state_timeout: float) -> int:
+                start_inc: int, start_tolerance_inc: int, state_timeout: float, real_time: bool) -> int:
     """NMT, SDO configuration, CSP, state machine to Operation enabled. Returns the rated torque (mN m)."""
     host.nmt(p.NMT_PRE_OPERATIONAL, node)
     device_type = host.upload_int(node, p.OD_DEVICE_TYPE, 0, "I")
@@ -401,7 +455,10 @@ def _setup_node(host: _Host, node: int, period_s: float, heartbeat_ms: int, wind
     value, index = p.interpolation_period(period_s)
     host.download(node, p.OD_INTERPOLATION_PERIOD, 1, value, "B")
     host.download(node, p.OD_INTERPOLATION_PERIOD, 2, index, "b")
-    host.download(node, p.OD_CYCLE_PERIOD, 0, int(round(period_s * 1e6)), "I")
+    # 0x1006 promises SYNC every period, and a drive's SYNC watchdog holds the host to it. Fast
+    # (lockstep) mode keeps no wall-clock period, so it says "not used" (0); the drive takes the
+    # length of a cycle from the interpolation period 0x60C2 either way.
+    host.download(node, p.OD_CYCLE_PERIOD, 0, int(round(period_s * 1e6)) if real_time else 0, "I")
     host.download(node, p.OD_HEARTBEAT_TIME, 0, heartbeat_ms, "H")
     host.download(node, p.OD_FOLLOWING_ERROR_WINDOW, 0, window_inc, "I")
     host.download(node, p.OD_FOLLOWING_ERROR_TIMEOUT, 0, 0, "H")
@@ -442,9 +499,9 @@ def stream(bus: can.BusABC, source: TrajectorySource, machine=None, period_s: fl
            bitrate: int = 1_000_000, bus_load_limit: float = p.BUS_LOAD_LIMIT,
            settle_s: float = 0.5, settle_increments: int = 1, start_tolerance_mm: float = 0.5,
            quick_stop_cycles: int = 100, state_timeout_s: float = 0.5, sdo_timeout_s: float = 0.5,
-           channel_name: str | None = None, fast_window: int = 1,
+           channel_name: str | None = None, fast_window: int = FAST_WINDOW, spin_s: float = 0.0005,
            stop_event: threading.Event | None = None,
-           on_cycle: Callable[[], object] | None = None) -> StreamSummary:
+           on_cycle: Callable[[], object] | None = None, progress=None) -> StreamSummary:
     """Stream ``source`` to one CiA 402 drive per axis over ``bus`` in CSP and return a summary.
 
     ``fast``: lockstep without sleeping (each cycle waits for its feedback) instead of real time.
@@ -457,9 +514,13 @@ def stream(bus: can.BusABC, source: TrajectorySource, machine=None, period_s: fl
     ``fast_window``: in fast mode, how many cycles may be in flight before the host waits for the
     oldest one's feedback (1 = strict lockstep; more hides the thread hand-over, and the drives see
     the same frames, so the result is the same; watchdogs notice up to window - 1 cycles later).
+    The default, ``FAST_WINDOW``, still notices within 3 cycles.
     ``on_cycle``: called after every frame the host sends when it then waits for an answer
     (in-process lockstep co-simulation: ``on_cycle=DriveSimulator(...).service`` with no drive
     thread, so fast mode costs no thread hand-over).
+    ``spin_s``: real time: the host sleeps (taking frames) until this long before each deadline,
+    then spins on the clock, so the SYNC leaves on time whatever the OS's wake-up latency.
+    ``progress``: a ``pcbgantry.progress.Progress``; the cycle loop is one stage of it.
     Raises StreamError (BusLoadError) when the layout or the setup is refused.
     """
     if machine is None:
@@ -501,7 +562,8 @@ def stream(bus: can.BusABC, source: TrajectorySource, machine=None, period_s: fl
             for s, x0 in zip(scales, start):
                 rated[s.node] = _setup_node(host, s.node, period_s, heartbeat_ms,
                                             s.to_increments(following_error_mm), s.to_increments(x0),
-                                            s.to_increments(start_tolerance_mm), state_timeout_s)
+                                            s.to_increments(start_tolerance_mm), state_timeout_s,
+                                            real_time=not fast)
         except StreamError:
             for n in rated:  # the drives already enabled go back to SWITCH ON DISABLED
                 try:
@@ -515,6 +577,9 @@ def stream(bus: can.BusABC, source: TrajectorySource, machine=None, period_s: fl
             # Heartbeats sent before a drive took NMT start came in before its last SDO answer
             # (one FIFO per drive), so from here on the heartbeat state is current.
             host.nmt_state[n] = None
+        host.heartbeat_timeout = hb_timeout
+        host.heartbeat_due = now + hb_timeout
+        host.nmt_unexpected = None
         host.bootups.clear()
         host.emcy.clear()
         for n in nodes:
@@ -522,7 +587,7 @@ def stream(bus: can.BusABC, source: TrajectorySource, machine=None, period_s: fl
             host.tpdo1_seq[n] = 0
         _run(host, summary, source, scales, period_s, fast, host_fe_inc, hb_timeout,
              missing_feedback_cycles, feedback_timeout_s, settle_s, settle_increments,
-             quick_stop_cycles, stop_event, rated, fast_window)
+             quick_stop_cycles, stop_event, rated, fast_window, spin_s, progress)
     finally:
         summary.frames_sent = host.sent
         summary.frames_received = host.received
@@ -533,42 +598,66 @@ def stream(bus: can.BusABC, source: TrajectorySource, machine=None, period_s: fl
     return summary
 
 
+class _PlanTargets:
+    """Each cycle's target per axis in increments, sampled vectorised a chunk of cycles at a time
+    (a long job is not held in memory at once), and the RPDO1 payloads that carry them."""
+
+    CHUNK = 1024
+
+    def __init__(self, source: TrajectorySource, scales, period_s: float, cycles: int):
+        self.source, self.period_s, self.cycles = source, period_s, cycles
+        self.n_axes = len(scales)
+        self.ipm = np.array([s.increments_per_mm for s in scales])
+        self.final = [s.to_increments(x) for s, x in zip(scales, source.targets_at(source.duration_s))]
+        self._no = -1
+        self._targets: list[list[int]] = []
+
+    def targets(self, k: int) -> list[int]:
+        """Targets of cycle k (the final ones after the plan)."""
+        if k >= self.cycles:
+            return self.final
+        no = k // self.CHUNK
+        if no != self._no:
+            ks = np.arange(no * self.CHUNK, min((no + 1) * self.CHUNK, self.cycles))
+            q = self.source.sample_many(np.minimum(ks * self.period_s, self.source.duration_s))[:, :self.n_axes]
+            self._no, self._targets = no, np.rint(q * self.ipm).astype(np.int64).tolist()
+        return self._targets[k - no * self.CHUNK]
+
+    @staticmethod
+    def payloads(targets: Sequence[int], controlword: int = p.CW_ENABLE_OPERATION) -> list[bytes]:
+        return [_pack_rpdo1(controlword, t) for t in targets]
+
+
 def _run(host: _Host, summary: StreamSummary, source: TrajectorySource, scales, period_s: float,
          fast: bool, host_fe_inc: list[int], hb_timeout: float, missing_limit: int,
          feedback_timeout: float, settle_s: float, settle_inc: int, quick_stop_cycles: int,
-         stop_event: threading.Event | None, rated: dict[int, int], window: int) -> None:
+         stop_event: threading.Event | None, rated: dict[int, int], window: int, spin_s: float,
+         progress) -> None:
     nodes = [s.node for s in scales]
     n_axes = len(nodes)
     plan_cycles = int(math.floor(source.duration_s / period_s + 1e-9)) + 1  # t = 0 .. duration
     settle_cycles = max(1, int(math.ceil(settle_s / period_s)))
     summary.planned_cycles = plan_cycles
     window = max(1, window) if fast else 1
-    ipm = np.array([s.increments_per_mm for s in scales])
+    plan = _PlanTargets(source, scales, period_s, plan_cycles)
+    final = plan.final
     max_fe = [0] * n_axes
     max_torque = [0.0] * n_axes
     missing = [0] * n_axes
     lateness: list[float] = []
-    pending: deque[int] = deque()  # cycles whose TPDO1 is not checked yet
+    pending: deque[int] = deque()  # fast: cycles whose TPDO1 is not checked yet
     history: dict[int, list[int]] = {}  # cycle -> targets sent, the last 256 cycles
-    sent_at: dict[int, float] = {}  # cycle -> when its SYNC went out
+    sent_at: dict[int, float] = {}  # real time: cycle -> when its SYNC went out
     last_targets: list[int] | None = None
     rpdo_ids = [p.RPDO1.cob_id(n) for n in nodes]
-    final = [s.to_increments(x) for s, x in zip(scales, source.targets_at(source.duration_s))]
-    chunk_len = 1024
-    chunk = {"no": -1, "targets": []}
+    queues = [host.feedback[n] for n in nodes]
+    torque_scale = [rated.get(n, 0) / 1e6 for n in nodes]  # per mille of 0x6076 (mN m) -> N m
+    seq_of = host.tpdo1_seq
+    perf_counter, monotonic = time.perf_counter, time.monotonic
 
-    def plan_targets(k: int) -> list[int]:
-        """Targets of cycle k, sampled vectorised a chunk of cycles at a time."""
-        no = k // chunk_len
-        if no != chunk["no"]:
-            ks = np.arange(no * chunk_len, min((no + 1) * chunk_len, plan_cycles))
-            q = source.sample_many(np.minimum(ks * period_s, source.duration_s))[:, :n_axes]
-            chunk["no"], chunk["targets"] = no, np.rint(q * ipm).astype(np.int64).tolist()
-        return chunk["targets"][k - no * chunk_len]
-
-    def take(n: int, j: int):
-        """The answer of node n to cycle j (fast), or its newest answer (real time)."""
-        q = host.feedback[n]
+    def take(i: int, j: int):
+        """The answer of axis i to cycle j (fast), or its newest answer (real time)."""
+        q = queues[i]
         if fast:
             while q and q[0][0] < j:
                 q.popleft()  # an answer to a cycle already counted as missing
@@ -582,10 +671,11 @@ def _run(host: _Host, summary: StreamSummary, source: TrajectorySource, scales, 
     def check_feedback(j: int) -> bool:
         """Check the TPDO1 answers to cycle j; True when every axis is settled on its target."""
         settled = True
-        for i, n in enumerate(nodes):
-            item = take(n, j)
+        for i in range(n_axes):
+            item = take(i, j)
+            n = nodes[i]
             if item is None:
-                if not fast and time.perf_counter() - sent_at.get(j, 0.0) < 0.5 * period_s:
+                if not fast and perf_counter() - sent_at.get(j, 0.0) < 0.5 * period_s:
                     # sent late (catching up after a stall): the drive has not had the time to answer
                     settled = False
                     continue
@@ -600,20 +690,21 @@ def _run(host: _Host, summary: StreamSummary, source: TrajectorySource, scales, 
                 raise _Trip(f"node {n}: fault (statusword 0x{sw:04X})", n)
             if sw & 0x6F != 0x27:
                 raise _Trip(f"node {n}: left operation enabled (statusword 0x{sw:04X}, {p.state_of(sw)})", n)
-            fe = history[seq][i] - pos
-            if abs(fe) > max_fe[i]:
-                max_fe[i] = abs(fe)
-                if abs(fe) > host_fe_inc[i]:
-                    raise _Trip(f"node {n}: following error {scales[i].to_mm(fe):.3f} mm "
+            fe = abs(history[seq][i] - pos)
+            if fe > max_fe[i]:
+                max_fe[i] = fe
+                if fe > host_fe_inc[i]:
+                    raise _Trip(f"node {n}: following error {scales[i].to_mm(history[seq][i] - pos):.3f} mm "
                                 f"(limit {scales[i].to_mm(host_fe_inc[i]):.3f} mm)", n)
-            if abs(fe) > settle_inc:
+            if fe > settle_inc:
                 settled = False
-            t = abs(host.torque[n]) * rated.get(n, 0) / 1e6
+            t = abs(host.torque[n]) * torque_scale[i]
             if t > max_torque[i]:
                 max_torque[i] = t
         return settled
 
     def check_events() -> None:
+        """EMCY, boot-up, NMT state (all noted as the frames came in), heartbeat age, stop request."""
         if host.emcy:
             n, code, reg, _ = host.emcy[0]
             if code != p.EMCY_ERROR_RESET:
@@ -622,82 +713,102 @@ def _run(host: _Host, summary: StreamSummary, source: TrajectorySource, scales, 
             host.emcy.pop(0)
         if host.bootups:
             raise _Trip(f"node {host.bootups[0]}: boot-up during the stream (drive reset)", host.bootups[0])
-        now = time.monotonic()
-        if any(now - host.heartbeat_t[n] > hb_timeout for n in nodes):
+        if host.nmt_unexpected is not None:
+            n, st = host.nmt_unexpected
+            raise _Trip(f"node {n}: NMT state {p.NMT_STATE_NAMES.get(st, hex(st))}, not OPERATIONAL", n)
+        if monotonic() > host.heartbeat_due:
             while host.pump(0.0) is not None:  # decide on everything that has arrived
                 pass
-        for n in nodes:
-            if now - host.heartbeat_t[n] > hb_timeout:
-                raise _Trip(f"node {n}: heartbeat lost (none for {now - host.heartbeat_t[n]:.3f} s)", n)
-            st = host.nmt_state[n]
-            if st is not None and st not in (p.NMT_STATE_OPERATIONAL, p.NMT_STATE_BOOTUP):
-                raise _Trip(f"node {n}: NMT state {p.NMT_STATE_NAMES.get(st, hex(st))}, not OPERATIONAL", n)
+            now = monotonic()
+            for n in nodes:
+                if now - host.heartbeat_t[n] > hb_timeout:
+                    raise _Trip(f"node {n}: heartbeat lost (none for {now - host.heartbeat_t[n]:.3f} s)", n)
         if stop_event is not None and stop_event.is_set():
             raise _Trip("stopped on request")
 
-    def send_cycle(targets: list[int], controlword: int) -> None:
-        for cid, target in zip(rpdo_ids, targets):
-            host.send(cid, p.pack_rpdo1(controlword, target))
-        host.send(p.SYNC_COB_ID, b"")
-
     def wait_feedback(j: int) -> None:
-        deadline = time.perf_counter() + feedback_timeout
-        while not all(host.tpdo1_seq[n] > j for n in nodes):
-            remaining = deadline - time.perf_counter()
+        """Fast: until every drive has answered cycle j (or the feedback timeout)."""
+        deadline = perf_counter() + feedback_timeout
+        while min(seq_of.values()) <= j:
+            remaining = deadline - perf_counter()
             if remaining <= 0:
                 return
             host.pump(remaining)
 
-    t0 = time.perf_counter() + 0.002  # first deadline
+    def wait_answers(until: float) -> None:
+        """Real time: take frames until every drive has answered since the last check, or until."""
+        while not all(queues):
+            remaining = until - perf_counter()
+            if remaining <= 0:
+                return
+            host.pump(remaining)
+
+    if progress is not None:
+        progress.stage(f"stream {plan_cycles} cycles", plan_cycles)
+    progress_every = 256 if fast else 25  # Progress redraws at most 10 times a second anyway
+    # No collection pauses on the deadline's path: what exists now is frozen out of the
+    # collector's sight, automatic collection is off, and the young generations are collected
+    # by hand, between cycles, once per chunk of the plan (the loop makes no reference cycles).
+    gc_was_enabled = gc.isenabled()
+    gc.freeze()
+    gc.disable()
     k = 0
     settled = False
+    payloads = plan.payloads(plan.targets(0))
     loop0 = time.perf_counter()
+    t0 = loop0 + 0.002  # first deadline
     try:
         while True:
             in_plan = k < plan_cycles
             if not in_plan and (settled or k >= plan_cycles + settle_cycles):
                 break
+            targets = plan.targets(k)
             if fast:
                 # what came after the last answers (heartbeats, TPDO2); every cycle would cost an
                 # empty receive each, and EMCY precedes the TPDO1 it concerns anyway
                 if k % 16 == 0:
                     while host.pump(0.0) is not None:
                         pass
+                check_events()
+                host.send_cycle(rpdo_ids, plan.payloads(targets))
+                pending.append(k)
             else:
                 deadline = t0 + k * period_s
-                host.drain(deadline)
-                late = time.perf_counter() - deadline
+                host.drain(deadline - spin_s)
+                check_events()
+                t_sync = host.send_cycle(rpdo_ids, payloads, sync_at=deadline)
+                late = t_sync - deadline  # jitter: when the SYNC went out against its deadline
                 lateness.append(late)
                 if late > 0.5 * period_s:
                     summary.deadline_misses += 1
-                if pending:
-                    settled = check_feedback(pending.popleft())
-                    history.pop(k - 256, None)
-            check_events()
-            if not in_plan and settled:
-                break
-            targets = plan_targets(k) if in_plan else final
-            send_cycle(targets, p.CW_ENABLE_OPERATION)
-            pending.append(k)
+                sent_at[k] = t_sync
+                sent_at.pop(k - 256, None)
             history[k] = targets
-            sent_at[k] = time.perf_counter()
-            sent_at.pop(k - 256, None)
+            history.pop(k - 256, None)
             last_targets = targets
             summary.cycles = k + 1
             k += 1
-            while fast and len(pending) >= window:
-                j = pending.popleft()
-                wait_feedback(j)
-                settled = check_feedback(j)
-                history.pop(j - 256, None)
-                check_events()
+            if fast:
+                while len(pending) >= window:
+                    j = pending.popleft()
+                    wait_feedback(j)
+                    settled = check_feedback(j)
+            else:
+                # Between deadlines: the answers to this SYNC, their check, the next payloads.
+                wait_answers(t0 + k * period_s - spin_s)
+                settled = check_feedback(k - 1)
+                payloads = plan.payloads(plan.targets(k))
+            if k % plan.CHUNK == 0:
+                gc.collect(1)
+            if progress is not None and k % progress_every == 0:
+                progress.set(min(k, plan_cycles))
         while pending:  # the answers still due
             j = pending.popleft()
             wait_feedback(j)
             check_feedback(j)
             check_events()
         # Done: disable operation (SWITCHED ON) so the drives stop following.
-        send_cycle(final, p.CW_SWITCH_ON)
+        host.send_cycle(rpdo_ids, plan.payloads(final, p.CW_SWITCH_ON))
         _collect(host, nodes, period_s)
         summary.ok = True
         summary.loop_s = time.perf_counter() - loop0
@@ -709,6 +820,12 @@ def _run(host: _Host, summary: StreamSummary, source: TrajectorySource, scales, 
         summary.fault_cycle = k
         _quick_stop(host, nodes, rpdo_ids, last_targets or final, period_s, fast, quick_stop_cycles)
     finally:
+        gc.unfreeze()
+        if gc_was_enabled:
+            gc.enable()
+        if progress is not None:
+            progress.set(min(k, plan_cycles))
+            progress.finish(complete=summary.ok)  # a stopped stream's bar stays where it stopped
         summary.max_following_error_increments = max_fe
         summary.max_following_error_mm = [s.to_mm(e) for s, e in zip(scales, max_fe)]
         summary.max_torque_Nm = max_torque
@@ -739,9 +856,7 @@ def _quick_stop(host: _Host, nodes, rpdo_ids, targets, period_s: float, fast: bo
         for n in nodes:
             host.feedback[n].clear()
         try:
-            for cid, target in zip(rpdo_ids, targets):
-                host.send(cid, p.pack_rpdo1(p.CW_QUICK_STOP, target))
-            host.send(p.SYNC_COB_ID, b"")
+            host.send_cycle(rpdo_ids, _PlanTargets.payloads(targets, p.CW_QUICK_STOP))
         except can.CanError:
             pass
         if fast:

@@ -36,13 +36,7 @@ def _img(fig) -> str:
 
 def busiest_axis(analysis) -> int:
     """The axis with the largest dynamic force |F - G| (gravity alone does not make Z busy)."""
-    from ..dynamics import gantry_matrices
-
-    _, _, G = gantry_matrices(analysis.job.machine)
-    F = analysis.loads.force_N
-    if not len(F):
-        return 0
-    return int(np.argmax(np.abs(F - G[None, :]).max(axis=0)))
+    return int(np.argmax(analysis.dynamic_force_peak))
 
 
 def showcase_row(plan, axis: int) -> int:
@@ -58,16 +52,16 @@ def showcase_row(plan, axis: int) -> int:
 
 def move_loads(analysis, row: int, n: int = 600):
     """One move sampled finely from its closed-form profile, and its loads (inverse dynamics)."""
+    from ..analysis import profile_jets
     from ..dynamics import inverse_dynamics
 
     plan = analysis.job.plan
     p = plan.profile
     T = float(p.duration[row])
     t = np.linspace(0.0, T, n)
-    _, v, a, j = p.evaluate(np.full(n, row), t)
-    u = np.asarray(plan.u[row])[None, :]
-    # The gantry's joints follow machine X, Y, Z one to one (q1 = X - d, q2 = Y, q3 = Z).
-    qd, qdd, qddd = (v[:, None] * u) / 1e3, (a[:, None] * u) / 1e3, (j[:, None] * u) / 1e3
+    rows = np.full(n, row)
+    _, v, a, j = p.evaluate(rows, t)
+    qd, qdd, qddd = profile_jets(plan, analysis.job.machine, rows, v, a, j)
     loads = inverse_dynamics(analysis.job.machine, t, qd, qdd, qddd, motors=analysis.motors)
     return t, qd, loads
 
@@ -104,31 +98,28 @@ def paper_figures(analysis, axis: int):
     return fig
 
 
-def _envelope(t, y, bins: int = 4000):
-    """Min/max of y over time bins, so a long job plots fast without losing its peaks."""
-    n = len(t)
-    if n <= 2 * bins:
-        return t, y, y
-    edges = np.linspace(0, n, bins + 1).astype(np.intp)[:-1]
-    return t[edges], np.minimum.reduceat(y, edges), np.maximum.reduceat(y, edges)
+def _draw_envelope(ax, env, k: int, colour: str, label: str | None = None) -> None:
+    """Series k of an Envelope: the band between each pixel column's min and max, edged, so a
+    column's extremes show even where the band is one pixel thin."""
+    x = env.centres()
+    lo, hi = env.bounds()
+    ax.fill_between(x, lo[:, k], hi[:, k], color=colour, alpha=0.35, lw=0, step="mid")
+    ax.step(x, hi[:, k], where="mid", color=colour, lw=0.6, label=label)
+    ax.step(x, lo[:, k], where="mid", color=colour, lw=0.6)
 
 
 def time_series_figure(analysis):
+    """Force, torque, current and powers over the whole job per axis: per pixel column the
+    min/max envelope of every sample and knot (report.envelope), so no peak is lost."""
     plt = _plt()
-    L = analysis.loads
-    rows = [("force (N)", L.force_N), ("mechanical power F q' (W)", L.power_mech_W)]
-    if L.motors:
-        rows[1:1] = [("motor torque (N m)", L.torque_Nm), ("current (A)", L.current_A)]
-        rows.append(("electrical power V i (W)", L.power_elec_W))
+    rows = [("force (N)", "force_N"), ("mechanical power F q' (W)", "power_mech_W")]
+    if analysis.motors:
+        rows[1:1] = [("motor torque (N m)", "torque_Nm"), ("current (A)", "current_A")]
+        rows.append(("electrical power V i (W)", "power_elec_W"))
     fig, axs = plt.subplots(len(rows), 1, figsize=(12, 2.1 * len(rows)), sharex=True)
-    t = L.t
-    for ax, (label, arr) in zip(np.atleast_1d(axs), rows):
+    for ax, (label, field) in zip(np.atleast_1d(axs), rows):
         for k in range(3):
-            tt, lo, hi = _envelope(t, arr[:, k])
-            if lo is hi:
-                ax.plot(tt, lo, color=COLOURS[k], lw=0.7, label=AXES[k])
-            else:
-                ax.fill_between(tt, lo, hi, color=COLOURS[k], alpha=0.6, lw=0, label=AXES[k])
+            _draw_envelope(ax, analysis.series[field], k, COLOURS[k], AXES[k])
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, lw=0.3)
     np.atleast_1d(axs)[0].legend(fontsize=8, ncol=3, loc="upper right")
@@ -138,30 +129,30 @@ def time_series_figure(analysis):
 
 
 def torque_envelope_figure(analysis):
-    """Required |torque| against motor speed with the available envelope (times the margin)."""
+    """Required |torque| against motor speed (per speed column the largest of every sample and
+    knot) with the available envelope (and times the margin)."""
+    from ..dynamics import motor_top_speed
     from ..motors import available_torque
 
     plt = _plt()
-    L = analysis.loads
+    machine = analysis.job.machine
     fig, axs = plt.subplots(1, 3, figsize=(13, 3.4))
     for k, ax in enumerate(axs):
-        w = np.abs(L.omega_rad_s[:, k])
-        tau = np.abs(L.torque_Nm[:, k])
-        step = max(1, len(w) // 20000)
-        ax.plot(w[::step], tau[::step], ".", ms=1.5, color=COLOURS[k], alpha=0.5, label="required")
-        from ..dynamics import motor_top_speed
-
-        r = analysis.job.machine.axes[k].transmission.radius_m
-        top = motor_top_speed(analysis.job.machine, k, analysis.margin) / r
-        wmax = max(float(w.max()) * 1.3, 1.1 * top, 1.0)
+        env = analysis.torque_by_speed[k]
+        _, need = env.bounds()
+        w = env.centres()
+        ax.step(w, need[:, 0], where="mid", color=COLOURS[k], lw=1.2, label="required (largest)")
+        r = machine.axes[k].transmission.radius_m
+        top = motor_top_speed(machine, k, analysis.margin) / r
+        wmax = max(env.hi, 1.1 * top, 1.0)
         ww = np.linspace(0, wmax, 300)
-        avail = available_torque(analysis.job.machine.axes[k].motor, ww)
+        avail = available_torque(machine.axes[k].motor, ww)
         ax.plot(ww, avail, "k-", lw=1, label="available")
         ax.plot(ww, analysis.margin * avail, "k--", lw=1, label=f"x {analysis.margin:g} margin")
-        ax.set_title(f"axis {AXES[k]} ({analysis.job.machine.axes[k].motor.kind})", fontsize=10)
+        ax.set_title(f"axis {AXES[k]} ({machine.axes[k].motor.kind})", fontsize=10)
         ax.set_xlabel("motor speed (rad/s)")
         ax.set_ylabel("torque (N m)")
-        ax.set_ylim(0, max(float(avail.max()), float(tau.max())) * 1.1)
+        ax.set_ylim(0, max(float(avail.max()), float(np.nan_to_num(need).max())) * 1.1)
         ax.grid(True, lw=0.3)
     axs[0].legend(fontsize=7)
     fig.tight_layout()

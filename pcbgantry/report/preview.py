@@ -15,12 +15,21 @@ SPEED_CLASSES = 12
 
 
 def _polyline(start, end):
-    """x and y of segments as one NaN-separated polyline (one matplotlib line for them all)."""
+    """x and y of segments as one NaN-separated polyline (one matplotlib line for them all):
+    a segment that starts where the one before it ended continues its run, so a path of many
+    moves is one run of points, not three points (two ends and a NaN) per move."""
     n = len(start)
-    xy = np.full((n, 3, 2), np.nan)
-    xy[:, 0] = start[:, :2]
-    xy[:, 1] = end[:, :2]
-    xy = xy.reshape(-1, 2)
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    brk = np.ones(n, dtype=bool)  # segment i starts a new run
+    brk[1:] = np.any(start[1:, :2] != end[:-1, :2], axis=1)
+    counts = 1 + 2 * brk.astype(np.int64)  # its end; where it breaks also a NaN and its start
+    counts[0] -= 1  # no NaN before the first run
+    last = np.cumsum(counts) - 1  # where each segment's end goes
+    xy = np.full((int(last[-1]) + 1, 2), np.nan)
+    xy[last] = end[:, :2]
+    b = np.flatnonzero(brk)
+    xy[last[b] - 1] = start[b, :2]
     return xy[:, 0], xy[:, 1]
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import shapely
@@ -36,6 +37,9 @@ class Path:
 class Toolpaths:
     paths: list[Path]
     stats: dict = field(default_factory=dict)  # JSON-ready figures
+    # figures measured on request (e.g. print coverage): a function returning more stats, which
+    # the caller may run while it goes on with the paths
+    measure: Callable[[], dict] | None = None
 
     def __len__(self) -> int:
         return len(self.paths)

@@ -14,6 +14,7 @@ import time
 import numpy as np
 import shapely
 
+from ..parallel import geos_map
 from .paths import Path, Toolpaths, as_lines, paths_from_lines, rings_of, source_name, total_length, where
 
 QUAD_SEGS = 8  # arc flattening of offsets: 8 per quarter circle, as shapely's default
@@ -23,7 +24,7 @@ SIMPLIFY_MM = 1e-3
 
 
 def _thin(lines: np.ndarray) -> np.ndarray:
-    return shapely.simplify(lines, SIMPLIFY_MM, preserve_topology=False)
+    return geos_map(shapely.simplify, lines, SIMPLIFY_MM, preserve_topology=False)
 
 
 def chain_draws(segments: np.ndarray, widths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -116,7 +117,7 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detai
         owners.append(o[ri])
         depths.append(np.full(len(r), depth))
 
-    safe = shapely.buffer(polys, -pen / 2, quad_segs=QUAD_SEGS)
+    safe = geos_map(shapely.buffer, polys, -pen / 2, quad_segs=QUAD_SEGS)
     cur, own = _polygons(safe, np.arange(len(polys)))
     for k in range(max_rings):
         if len(cur) == 0:
@@ -124,10 +125,10 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detai
         add(cur, own, pen / 2 + k * step)
         if k == max_rings - 1:
             break  # what is left is hatched
-        nxt = shapely.buffer(cur, -step, quad_segs=QUAD_SEGS)
+        nxt = geos_map(shapely.buffer, cur, -step, quad_segs=QUAD_SEGS)
         ended = shapely.is_empty(nxt)
         if ended.any():
-            sl, so = _polygons(shapely.buffer(cur[ended], -pen / 2, quad_segs=QUAD_SEGS), own[ended])
+            sl, so = _polygons(geos_map(shapely.buffer, cur[ended], -pen / 2, quad_segs=QUAD_SEGS), own[ended])
             if len(sl):
                 add(sl, so, pen + k * step)
         cur, own = _polygons(nxt[~ended], own[~ended])
@@ -279,7 +280,7 @@ def chain_rings(rings: np.ndarray, owner: np.ndarray, safe: np.ndarray, depth: n
         if len(t):
             seg = shapely.linestrings(np.stack([here[t - 1], here[t]], 1).reshape(-1, 2),
                                       indices=np.repeat(np.arange(len(t)), 2))
-            join[t] = shapely.covered_by(seg, safe[o[t]])
+            join[t] = geos_map(shapely.covered_by, seg, safe[o[t]])
     # every ring rotated to its entry vertex and closed, joined rings run on in one path
     ln = m[keep] + 1
     rr = np.repeat(np.arange(len(keep)), ln)
@@ -316,13 +317,14 @@ def hatch(cores: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_rings: int = 6,
-                coverage: str | bool = "raster") -> Toolpaths:
+                coverage: str | bool = "raster", defer_coverage: bool = False) -> Toolpaths:
     """Pen strokes that print ``layer``'s copper: traces followed, pads and pours filled.
 
     ``overlap`` is the fraction of the pen width that neighbouring passes share (the step between
     passes is pen * (1 - overlap)); pads get up to ``max_rings`` concentric rings and a hatch
     inside the last one. ``coverage`` measures coverage and spill (a union of all strokes) into
-    the stats: "raster" (fast estimate), "exact" (shapely union, slow) or False.
+    the stats: "raster" (fast estimate), "exact" (shapely union, slow) or False; with
+    ``defer_coverage`` it is left to the returned ``Toolpaths.measure``, for the caller to run.
     """
     pen = float(pen_width_mm)
     if pen <= 0:
@@ -356,7 +358,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
         sel = np.flatnonzero(~centre & (n_lev > k))
         if len(sel) == 0:
             break
-        loops = shapely.buffer(chains[sel], d0[sel] - k * spacing[sel], quad_segs=QUAD_SEGS)
+        loops = geos_map(shapely.buffer, chains[sel], d0[sel] - k * spacing[sel], quad_segs=QUAD_SEGS)
         parts, pi = shapely.get_parts(loops, return_index=True)
         r, ri = shapely.get_rings(parts, return_index=True)
         trace_lines.append(r)
@@ -387,8 +389,8 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     narrow_pads = ~filled
     if len(rings):
         shapely.prepare(safe)
-        thin = shapely.simplify(rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
-                                preserve_topology=False)
+        thin = geos_map(shapely.simplify, rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
+                        preserve_topology=False)
         coords, closed = chain_rings(thin, rown, safe, depth, pen)
         paths += [Path(c, "print", "pad fill", f) for c, f in zip(coords, closed)]
     hl, _ = hatch(cores, step)
@@ -421,14 +423,20 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
         "n_narrow_skipped": int(narrow.sum() + narrow_pads.sum()),
         "print_length_mm": total_length(paths),
     }
-    if coverage:
+
+    def measure() -> dict:
         t2 = time.perf_counter()
         excluded = narrow_area(d, narrow, pads[narrow_pads], layer.pads)
-        stats.update(measure_coverage(layer.dark, paths, pen, excluded, method=coverage))
-        timing["coverage_s"] = time.perf_counter() - t2
+        out = measure_coverage(layer.dark, paths, pen, excluded, method=coverage)
+        out["coverage_s"] = round(time.perf_counter() - t2, 4)
+        return out
+
     timing["total_s"] = time.perf_counter() - t0
+    if coverage and not defer_coverage:
+        stats.update(measure())
+        timing["total_s"] = time.perf_counter() - t0
     stats["timing"] = {k: round(v, 4) for k, v in timing.items()}
-    return Toolpaths(paths, stats)
+    return Toolpaths(paths, stats, measure if coverage and defer_coverage else None)
 
 
 def narrow_area(draws, narrow: np.ndarray, narrow_pads: np.ndarray, pads):
@@ -461,7 +469,7 @@ def ink_area(paths: list[Path], pen: float, grid_size: float | None = 1e-4):
 
 
 def measure_coverage(dark, paths: list[Path], pen: float, excluded=None, method: str = "raster",
-                     max_pixels: float = 6e6) -> dict:
+                     max_pixels: float = 3e6) -> dict:
     """Coverage of the copper (less ``excluded``) by the ink, and spill of ink outside the copper.
 
     ``method="exact"`` unions the buffered strokes with shapely (seconds on a large board);
