@@ -3,12 +3,16 @@
 Each move's profile is five polynomial pieces in path length s(t) (``Profile.pieces``); along the
 move the machine position is start + u s, and the joints follow through the inverse kinematics
 (``kinematics.py``: q1 = X - d, q2 = Y, q3 = Z for the gantry) and its (constant) Jacobian for
-the rates. Sampling works in blocks of moves: each piece's first sample index comes from its
-start time in closed form (ceil(t0 rate), corrected by one where rounding puts it an ulp off,
-so it equals np.searchsorted of the starts into the sample times); then, in blocks of samples,
-the path polynomial s, v, a, jerk is evaluated once per sample and each joint is
-q = q(move start) + (dq/ds) s and its rates. Temporaries stay in the cache and peak memory is
-the output plus a few MB. q, qd, qdd and qddd are (M, 3) views of one (4, 3, M) block.
+the rates. Sampling works in blocks of moves: each move's and each piece's first sample index
+comes from its start time in closed form (ceil(t0 rate), checked exactly where t0 rate is within
+a few ulps of an integer, so it equals np.searchsorted of the starts into the sample times); the
+pieces are stored phase by phase (contiguous columns). Then, in blocks of samples, the piece of
+each sample comes from a cumulative count of piece starts (np.repeat where pieces hold many
+samples), one gather fetches its coefficients, the path polynomial s, v, a, jerk is evaluated
+once per sample and all joints in one broadcast product q = q(move start) + (dq/ds) s and its
+rates. Temporaries are reused from block to block and peak memory is the output plus a few MB.
+q, qd, qdd, qddd are (M, 3) views of one (4, 3, M) block, allocated zeroed (calloc: the kernel
+zeroes it lazily), so the rates of a joint that no move of a block moves are left unwritten.
 """
 
 from __future__ import annotations
