@@ -27,7 +27,7 @@ def can_fork() -> bool:
         return False
     if not hasattr(os, "fork") or threading.active_count() != 1:
         return False  # a fork copies other threads' locks, held, and not the threads
-    return _cores() >= 2
+    return cores() >= 2
 
 
 class ChildError(RuntimeError):
@@ -126,7 +126,7 @@ def geos_map(func, geoms: np.ndarray, *args, **kwargs) -> np.ndarray:
     """``func(geoms, *args, **kwargs)`` for a vectorised shapely function, its two halves on two
     threads; array arguments as long as ``geoms`` are split with it, others passed whole."""
     n = len(geoms)
-    if n < GEOS_SPLIT_MIN or _cores() < 2:
+    if n < GEOS_SPLIT_MIN or cores() < 2:
         return func(geoms, *args, **kwargs)
     h = n // 2
 
@@ -138,7 +138,7 @@ def geos_map(func, geoms: np.ndarray, *args, **kwargs) -> np.ndarray:
     return np.concatenate([lo, hi])
 
 
-def _cores() -> int:
+def cores() -> int:
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:

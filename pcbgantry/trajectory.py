@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .parallel import both, cores
+
 from . import kinematics as kin
 from .errors import InputError
 
@@ -143,10 +145,31 @@ def sample(plan, machine, rate_hz: float) -> Trajectory:
     # that a block's moves leave at rest (the head's, on a job at one height) are not written
     out = np.zeros((4, 3, m))
     move_out = np.empty(m, dtype=np.int32)
-    ws = _Work(n)
-    carry = 0                                           # first sample of the block's move 0
-    for lo in range(0, n, MOVE_BLOCK):
-        hi = min(lo + MOVE_BLOCK, n)
+    ctx = (t, t_start, rate, m, n, p, plan, k, rates, live_move, live_phase, out, move_out)
+    # the moves split in two halves on two threads (numpy releases the GIL in its loops; the
+    # halves write disjoint samples); the second half starts from the first one's last sample
+    split = (n // 2 // MOVE_BLOCK) * MOVE_BLOCK if n >= 4 * MOVE_BLOCK and cores() >= 2 else n
+    if split < n:
+        ws = _Work(MOVE_BLOCK)
+        g = t_start[:split + 1]
+        head = np.empty(len(g), dtype=np.intp)
+        for b in range(0, len(g), MOVE_BLOCK):  # _first_samples works a block at a time
+            _first_samples(g[b:b + MOVE_BLOCK], rate, m, head[b:b + MOVE_BLOCK], ws)
+        carry = int(min(head.max(), m)) if split <= live_move else m
+        both(lambda: _sample_moves(ctx, 0, split, 0), lambda: _sample_moves(ctx, split, n, carry))
+    else:
+        _sample_moves(ctx, 0, n, 0)
+    q, qd, qdd, qddd = out[0].T, out[1].T, out[2].T, out[3].T
+    return Trajectory(t, q, qd, qdd, qddd, move_out, rate)
+
+
+def _sample_moves(ctx, lo0: int, hi0: int, carry: int) -> None:
+    """``sample``'s work on moves lo0 .. hi0 - 1 (whole MOVE_BLOCKs but the last), their samples
+    starting at ``carry`` (the first sample of move lo0 given the moves before it)."""
+    t, t_start, rate, m, n, p, plan, k, rates, live_move, live_phase, out, move_out = ctx
+    ws = _Work(hi0 - lo0)
+    for lo in range(lo0, hi0, MOVE_BLOCK):
+        hi = min(lo + MOVE_BLOCK, hi0)
         nb = hi - lo
         # first sample of each move (and of the next block), nondecreasing; none after the
         # last live move
@@ -196,8 +219,6 @@ def sample(plan, machine, rate_hz: float) -> Trajectory:
         still = [i for i in range(3) if not joint[i].any()]
         _sample_block(t, fms, first.reshape(-1), table.reshape(5, -1), joint, ws,
                       lo if isinstance(sel, slice) else sel, out, move_out, still)
-    q, qd, qdd, qddd = out[0].T, out[1].T, out[2].T, out[3].T
-    return Trajectory(t, q, qd, qdd, qddd, move_out, rate)
 
 
 def _sample_block(t, fm, first, coef, joint, ws, moves, out, move_out, still=()):

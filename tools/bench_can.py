@@ -88,6 +88,25 @@ def run(seconds: float, fast: bool, period_s: float, window: int, motor: str, lo
     }
 
 
+def clock_floor(seconds: float, period_s: float, spin_s: float) -> dict:
+    """The machine's own jitter, measured beside the stream: the streamer's wait (sleep, then spin
+    ``spin_s`` to each absolute deadline) with nothing to do in between. What this shows the
+    stream cannot beat; on a VM it is the hypervisor's share (steal time)."""
+    n = max(1, int(seconds / period_s))
+    late = np.empty(n)
+    t0 = time.perf_counter() + 0.01
+    for k in range(n):
+        deadline = t0 + k * period_s
+        rest = deadline - time.perf_counter() - spin_s
+        if rest > 0:
+            time.sleep(rest)
+        while time.perf_counter() < deadline:
+            pass
+        late[k] = time.perf_counter() - deadline
+    return {"p50_ms": 1e3 * float(np.percentile(late, 50)), "p99_ms": 1e3 * float(np.percentile(late, 99)),
+            "max_ms": 1e3 * float(late.max()), "over_1ms": int((late > 1e-3).sum()), "n": n}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0, help="real-time plan length (default 60 s)")
@@ -107,16 +126,21 @@ def main(argv=None) -> int:
     results = []
     print(f"pcbgantry CAN bench: 3 axes, {1 / a.period:g} Hz, virtual bus, {os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
+    floor = None
     if not a.skip_real_time:
+        floor = clock_floor(min(a.seconds, 10.0), a.period, a.spin / 1e3)
         results.append(run(a.seconds, False, a.period, 1, a.motor, a.log, a.strict, spin_s=a.spin / 1e3))
     for w in a.window or [1, FAST_WINDOW]:
         results.append(run(a.fast_seconds or a.seconds, True, a.period, w, a.motor, None, a.strict))
     if not a.no_cosim:
         results.append(run(a.fast_seconds or a.seconds, True, a.period, 1, a.motor, None, a.strict, cosim=True))
     if a.json:
-        print(json.dumps(results, indent=2))
+        print(json.dumps({"clock_floor": floor, "runs": results}, indent=2))
         return 0 if all(r["ok"] for r in results) else 1
     print(f"load average after: {os.getloadavg()[0]:.2f}", file=sys.stderr)
+    if floor is not None:
+        print(f"clock floor (sleep then spin to {floor['n']} deadlines, nothing else): p50 {floor['p50_ms']:.3f} ms, "
+              f"p99 {floor['p99_ms']:.3f} ms, max {floor['max_ms']:.3f} ms, {floor['over_1ms']} over 1 ms")
     for r in results:
         head = r["mode"] + (f" (window {r['window']})" if r["window"] else "") + (
             f" (spin {r['spin_ms']:g} ms)" if r["spin_ms"] is not None else "")
