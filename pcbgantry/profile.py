@@ -50,6 +50,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .parallel import both, cores
+
 #: Default blend half-width h (s) when neither a blend nor a jerk limit is given. 5 ms is a
 #: jerk of a / h = 6e5 mm/s^3 (600 m/s^3) on the default machine's 3000 mm/s^2: soft enough to
 #: take the corner off the force and current at every speed peak (the reason for the paper's
@@ -338,11 +340,20 @@ def solve_checked(L, v0, v1, vmax, a, h, hold=None) -> Profile:
     which it has checked): no copies, L and a become the Profile's own arrays."""
     n = len(L)
     out = list(new_columns(n, 11))
-    ws = _Scratch(min(CHUNK, n))
-    for lo in range(0, n, CHUNK):
-        hi = min(lo + CHUNK, n)
-        _solve_block(L[lo:hi], v0[lo:hi], v1[lo:hi], vmax[lo:hi], a[lo:hi], h[lo:hi],
-                     None if hold is None else hold[lo:hi], [o[lo:hi] for o in out], lo, ws)
+
+    def blocks(lo0, hi0):
+        ws = _Scratch(min(CHUNK, hi0 - lo0))
+        for lo in range(lo0, hi0, CHUNK):
+            hi = min(lo + CHUNK, hi0)
+            _solve_block(L[lo:hi], v0[lo:hi], v1[lo:hi], vmax[lo:hi], a[lo:hi], h[lo:hi],
+                         None if hold is None else hold[lo:hi], [o[lo:hi] for o in out], lo, ws)
+
+    # the blocks are independent: two threads take half each (numpy releases the GIL)
+    half = (n // 2 // CHUNK) * CHUNK
+    if n >= 4 * CHUNK and cores() >= 2:
+        both(lambda: blocks(0, half), lambda: blocks(half, n))
+    else:
+        blocks(0, n)
     v0, v_peak, v1, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn, duration = out
     return Profile(L, v0, v_peak, v1, a, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn, duration)
 
