@@ -47,6 +47,7 @@ from .bondgraph.equations import InverseModel, LinearModel, collect_linear
 from .errors import InputError
 from .machine import Machine
 from .motors import available_torque
+from .parallel import Pending
 
 # ------------------------------------------------------------------------------------------------
 # Numerical settings (the physical parameters are all in the machine file)
@@ -1573,13 +1574,21 @@ def simulate(machine: Machine, t, q_target, motor_model: str = "servo", gains: d
     fault = np.zeros((n, 3), dtype=bool)
     out["q"][0] = qt[0]
     if motor_model in ("servo", "stepper") and n > 1:
-        for a in range(3):
+        def run_axis(a: int):
             kn = (_ServoAxis if motor_model == "servo" else _StepperAxis)(bank, a)
             kn.load(bank, a)
             if motor_model == "servo":
                 Y, F = kn.run(qt[1:, a])
-            else:
-                Y, lost[1:, a], F = kn.run(qt[1:, a])
+                return Y, None, F
+            return kn.run(qt[1:, a])
+
+        # the stepper's sub-step loop is Python floats (GIL-bound): X runs in a forked child
+        # while Y and Z run here (the axes are independent)
+        first = Pending(run_axis, 0) if motor_model == "stepper" else None
+        for a in (1, 2, 0):
+            Y, L, F = first.result() if (a == 0 and first is not None) else run_axis(a)
+            if L is not None:
+                lost[1:, a] = L
             for c, key in enumerate(("q", "qd", "torque_Nm", "current_A")):
                 out[key][1:, a] = Y[:, c]
             fault[1:, a] = F

@@ -1,7 +1,7 @@
 """Benchmark the dynamics: inverse-dynamics samples/s (three axes, with motors) and direct
 simulation speed against real time at a 1 kHz control rate (three axes, servo and stepper).
 
-    python tools/bench_dynamics.py [--samples 2000000] [--seconds 2.0] [--repeats 5]
+    python tools/bench_dynamics.py [--samples 2000000] [--seconds 10] [--repeats 5]
 
 The machine may be shared: each figure is the best of a few repeats, by wall-clock time and by
 this process's CPU time (time.process_time; with a multi-threaded BLAS the CPU figure adds up
@@ -47,7 +47,9 @@ def rate(work: float, wall: float, cpu: float, unit: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=2_000_000)
-    ap.add_argument("--seconds", type=float, default=2.0, help="simulated seconds for the direct runs")
+    ap.add_argument("--seconds", type=float, default=10.0,
+                    help="simulated seconds for the direct runs (default 10, a short job: the stepper run "
+                         "forks a child for one axis, about 10 ms, which a 2 s run would mostly measure)")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     m = default_machine()
