@@ -89,7 +89,10 @@ class Pending:
                 if not data:
                     self._value = (False, ChildError(f"worker process ended with status {status} and no result"))
                 else:
-                    self._value = pickle.loads(data)
+                    try:
+                        self._value = pickle.loads(data)
+                    except Exception as exc:  # a result or exception that does not unpickle
+                        self._value = (False, ChildError(f"worker result could not be read back: {exc}"))
         ok, value = self._value
         if not ok:
             raise value
