@@ -161,3 +161,46 @@ def test_dbc_in_mm_with_a_machine():
     db = cantools.database.load_string(make_dbc(machine=default_machine()), "dbc")
     assert db.decode_message(0x201, p.pack_rpdo1(0x0F, 9640))["target_position"] == pytest.approx(120.5)
     assert db.decode_message(0x183, p.pack_tpdo1(0x27, 400))["position_actual"] == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Frames
+
+
+def test_frame_is_the_message_python_can_would_make(tmp_path):
+    import copy
+
+    import can
+
+    payload = p.pack_rpdo1(0x0F, 9640)
+    f = p.Frame.data_frame(0x201, payload, 1.5, "vcan0", False)
+    m = can.Message(arbitration_id=0x201, data=payload, is_extended_id=False, timestamp=1.5,
+                    channel="vcan0", is_rx=False)
+    assert f.equals(m) and m.equals(f)
+    assert bytes(f.data) == payload and f.dlc == 6 and not f.is_fd
+    # the same candump line as python-can's own message
+    for name, msg in (("frame.log", f), ("message.log", m)):
+        with can.Logger(str(tmp_path / name)) as log:
+            log.on_message_received(msg)
+    assert (tmp_path / "frame.log").read_text() == (tmp_path / "message.log").read_text()
+    assert "201#0F00A8250000" in (tmp_path / "frame.log").read_text()
+    # a deep copy (what the virtual bus makes per receiver) is equal and independent
+    c = copy.deepcopy(f)
+    assert c is not f and c.equals(f) and type(c) is p.Frame
+    f.data = bytearray(b"\x01")  # a mutable payload put there by hand is copied, not shared
+    c = copy.deepcopy(f)
+    c.data[0] = 2
+    assert f.data == bytearray(b"\x01")
+
+
+def test_frame_through_the_virtual_bus():
+    import uuid
+
+    import can
+
+    ch = uuid.uuid4().hex
+    with can.Bus(interface="virtual", channel=ch) as tx, can.Bus(interface="virtual", channel=ch) as rx:
+        tx.send(p.Frame.data_frame(0x181, p.pack_tpdo1(0x1237, -5)))
+        got = rx.recv(1.0)
+    assert got.arbitration_id == 0x181 and got.dlc == 6 and got.is_rx
+    assert p.unpack_tpdo1(got.data) == (0x1237, -5)

@@ -7,7 +7,14 @@ against real time (target: at least 10x) for each --window (cycles in flight, 1 
 CPU time per cycle and context switches per cycle sit beside each figure: on a shared machine the
 wall-clock figures follow the load (printed before and after), the CPU time much less.
 
+The process (the streamer and the drive thread) is pinned to one CPU, the last one it may use, by
+default (``--cpu N`` picks it, ``--cpu -1`` leaves the process unpinned). With the GIL the two
+threads never run Python at the same time, so one CPU loses nothing; on two CPUs each hand-over
+wakes the other CPU and resumes on the other CPU's caches. Measured on a 2-CPU VM (window 4):
+about 245 us of CPU per cycle with the streamer and the drives on different CPUs, 160 us on one.
+
     python tools/bench_can.py --seconds 10
+    python tools/bench_can.py --seconds 20 --skip-real-time --cpu 1
 """
 
 from __future__ import annotations
@@ -121,10 +128,20 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-real-time", action="store_true")
     ap.add_argument("--strict", action="store_true", help="keep the streamer's default watchdogs")
     ap.add_argument("--no-cosim", action="store_true", help="skip the co-simulated fast run (drives without a thread)")
+    ap.add_argument("--cpu", type=int, default=None, metavar="N",
+                    help="pin the process (streamer and drive thread) to CPU N (Linux; default the last "
+                         "CPU it may use; -1: not pinned)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     a = ap.parse_args(argv)
+    if a.cpu is None and hasattr(os, "sched_getaffinity"):
+        a.cpu = max(os.sched_getaffinity(0))
+    if a.cpu is not None and a.cpu < 0:
+        a.cpu = None
+    if a.cpu is not None:
+        os.sched_setaffinity(0, {a.cpu})  # threads started from here on inherit it
     results = []
-    print(f"pcbgantry CAN bench: 3 axes, {1 / a.period:g} Hz, virtual bus, {os.cpu_count()} CPUs, "
+    print(f"pcbgantry CAN bench: 3 axes, {1 / a.period:g} Hz, virtual bus, {os.cpu_count()} CPUs"
+          f"{f', pinned to CPU {a.cpu}' if a.cpu is not None else ''}, "
           f"load average {os.getloadavg()[0]:.2f}", file=sys.stderr)
     floor = None
     if not a.skip_real_time:
@@ -135,7 +152,7 @@ def main(argv=None) -> int:
     if not a.no_cosim:
         results.append(run(a.fast_seconds or a.seconds, True, a.period, 1, a.motor, None, a.strict, cosim=True))
     if a.json:
-        print(json.dumps({"clock_floor": floor, "runs": results}, indent=2))
+        print(json.dumps({"clock_floor": floor, "pinned_cpu": a.cpu, "runs": results}, indent=2))
         return 0 if all(r["ok"] for r in results) else 1
     print(f"load average after: {os.getloadavg()[0]:.2f}", file=sys.stderr)
     if floor is not None:

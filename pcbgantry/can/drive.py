@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import struct
 import threading
 import time
@@ -126,35 +127,39 @@ class ServoAxis:
                 + self.p.load_N)
 
     def step(self, target_m: float, dt: float) -> tuple[float, float, float]:
-        w = (target_m - self.r) / dt
-        f0 = self._force(self.x, self.v, self.z, self.r, w)
-        if abs(f0) <= self.f_max:
-            s = (self.x, self.v, self.z, self.r, w, 1.0)
+        x, v, z, r = self.x, self.v, self.z, self.r
+        w = (target_m - r) / dt
+        f0 = self._force(x, v, z, r, w)
+        f_max = self.f_max
+        if abs(f0) <= f_max:
+            # the exact step: the first three rows of the transition matrix times the state
+            # (its last column, for the constant 1, is zero: the feedforward cancels the load)
             (a0, a1, a2, a3, a4, _), (b0, b1, b2, b3, b4, _), (c0, c1, c2, c3, c4, _) = self._rows(dt)
-            x = a0 * s[0] + a1 * s[1] + a2 * s[2] + a3 * s[3] + a4 * s[4]
-            v = b0 * s[0] + b1 * s[1] + b2 * s[2] + b3 * s[3] + b4 * s[4]
-            z = c0 * s[0] + c1 * s[1] + c2 * s[2] + c3 * s[3] + c4 * s[4]
+            x, v, z = (a0 * x + a1 * v + a2 * z + a3 * r + a4 * w,
+                       b0 * x + b1 * v + b2 * z + b3 * r + b4 * w,
+                       c0 * x + c1 * v + c2 * z + c3 * r + c4 * w)
             self.x, self.v, self.z = x, v, z
-            self.force = self._force(x, v, z, target_m, w)
+            force = self.force = self._force(x, v, z, target_m, w)
+            if abs(force) > f_max:
+                force = math.copysign(f_max, force)
         else:
             # Saturated: the force is held at the limit over the step; the integral is frozen
             # (anti-windup). m v' = F - c v - g has a closed form.
-            f = math.copysign(self.f_max, f0)
+            f = math.copysign(f_max, f0)
             m, c, g = self.p.mass_kg, self.p.viscous_Ns_m, self.p.load_N
             if c > 0:
                 v_inf = (f - g) / c
                 e = math.exp(-c * dt / m)
-                x = self.x + v_inf * dt + (self.v - v_inf) * (m / c) * (1.0 - e)
-                v = v_inf + (self.v - v_inf) * e
+                x = x + v_inf * dt + (v - v_inf) * (m / c) * (1.0 - e)
+                v = v_inf + (v - v_inf) * e
             else:
                 acc = (f - g) / m
-                x = self.x + self.v * dt + 0.5 * acc * dt * dt
-                v = self.v + acc * dt
+                x = x + v * dt + 0.5 * acc * dt * dt
+                v = v + acc * dt
             self.x, self.v = x, v
-            self.force = f
+            force = self.force = f
         self.r = target_m
-        force = max(-self.f_max, min(self.f_max, self.force))
-        return self.x, self.v, force * self.p.radius_m
+        return x, v, force * self.p.radius_m
 
 
 class StepperAxis:
@@ -358,6 +363,7 @@ class _Pdo:
     trans_type: int
     keys: tuple[tuple[int, int], ...]
     fmt: struct.Struct
+    values_of: Callable[[dict], tuple]  # the mapped objects' values from the OD values, in order
     latched: bytes | None = None  # RPDO: data waiting for SYNC
     csp: bool = False  # the CSP RPDO1 layout (controlword, target position): a fast path
     sync_count: int = 0  # TPDO: SYNCs since the last transmission
@@ -368,6 +374,17 @@ _STRUCT_CODES = {
     cood.BOOLEAN: "?", cood.INTEGER8: "b", cood.UNSIGNED8: "B", cood.INTEGER16: "h",
     cood.UNSIGNED16: "H", cood.INTEGER32: "i", cood.UNSIGNED32: "I",
 }
+
+
+def _values_getter(keys: tuple[tuple[int, int], ...]) -> Callable[[dict], tuple]:
+    """``values -> (values[k] for k in keys)`` as a tuple, in one call (itemgetter returns a bare
+    value for one key and needs at least one)."""
+    if not keys:
+        return lambda values: ()
+    if len(keys) == 1:
+        get = operator.itemgetter(keys[0])
+        return lambda values: (get(values),)
+    return operator.itemgetter(*keys)
 
 
 class DriveNode:
@@ -412,7 +429,7 @@ class DriveNode:
         self._cw_prev = 0
         self._fault_code = 0
         self._fe_time_s = 0.0
-        self._prev_targets = [0, 0]
+        self._last_target = self._target_before = 0  # the two previous targets (extrapolation)
         self._rpdo_fresh = False
         self._rpdo_missed = 0
         self._qs_velocity = 0.0
@@ -469,7 +486,8 @@ class DriveNode:
                 continue
             keys = self._mapped(map_base + n)
             extra = {"csp": keys == (K_CONTROLWORD, K_TARGET_POSITION)} if rx else {}
-            out.append(_Pdo(cob & 0x7FF, self.values[(comm, 2)], keys, self._pdo_struct(keys), **extra))
+            out.append(_Pdo(cob & 0x7FF, self.values[(comm, 2)], keys, self._pdo_struct(keys),
+                            _values_getter(keys), **extra))
         return out
 
     def _rebuild(self) -> None:
@@ -664,7 +682,7 @@ class DriveNode:
                     self._set_mode(value)
 
     def _pack(self, pdo: _Pdo) -> bytes:
-        return pdo.fmt.pack(*map(self.values.__getitem__, pdo.keys))
+        return pdo.fmt.pack(*pdo.values_of(self.values))
 
     def _send_event_tpdos(self) -> None:
         if self.nmt_state != p.NMT_STATE_OPERATIONAL:
@@ -750,7 +768,7 @@ class DriveNode:
         self.model.reset(self.position_m)
         actual = self._increments(self.position_m)
         self.values[K_TARGET_POSITION] = actual
-        self._prev_targets = [actual, actual]
+        self._last_target = self._target_before = actual
         self._rpdo_fresh = False
         self._rpdo_missed = 0
         self._fe_time_s = 0.0
@@ -791,30 +809,31 @@ class DriveNode:
 
     def _cycle(self, dt: float) -> None:
         state = self.state
-        if state == "OPERATION ENABLED" and self.values[K_MODES_DISPLAY] == p.MODE_CSP:
+        values = self.values
+        if state == "OPERATION ENABLED" and values[K_MODES_DISPLAY] == p.MODE_CSP:
             if self._rpdo_fresh:
-                target = self.values[K_TARGET_POSITION]
+                target = values[K_TARGET_POSITION]
                 self._rpdo_missed = 0
             else:
                 # A lost set-point: extrapolate once from the last two targets (a single dropped
                 # RPDO then costs nothing), hold after that (a master whose RPDOs bunch up must not
                 # send the axis running), and fault when they stay away rpdo_loss_limit cycles.
                 self._rpdo_missed += 1
-                t1, t0 = self._prev_targets
-                target = 2 * t1 - t0 if self._rpdo_missed == 1 else self.values[K_TARGET_POSITION]
-                self.values[K_TARGET_POSITION] = target
+                target = (2 * self._last_target - self._target_before if self._rpdo_missed == 1
+                          else values[K_TARGET_POSITION])
+                values[K_TARGET_POSITION] = target
                 if self.rpdo_loss_limit and self._rpdo_missed > self.rpdo_loss_limit:
                     self._fault(p.EMCY_RPDO_TIMEOUT, p.ERR_REG_COMMUNICATION)
                     return
             self._rpdo_fresh = False
-            self._prev_targets = [target, self._prev_targets[0]]
+            self._target_before, self._last_target = self._last_target, target
             self._move(target / self.increments_per_mm / 1000.0, dt)
-            self.values[K_POSITION_DEMAND] = target
-            fe = target - self.values[K_POSITION_ACTUAL]
-            self.values[K_FOLLOWING_ERROR_ACTUAL] = fe
-            if abs(fe) > self.values[K_FOLLOWING_ERROR_WINDOW]:
+            values[K_POSITION_DEMAND] = target
+            fe = target - values[K_POSITION_ACTUAL]
+            values[K_FOLLOWING_ERROR_ACTUAL] = fe
+            if abs(fe) > values[K_FOLLOWING_ERROR_WINDOW]:
                 self._fe_time_s += dt
-                if self._fe_time_s * 1000.0 >= self.values[K_FOLLOWING_ERROR_TIMEOUT]:
+                if self._fe_time_s * 1000.0 >= values[K_FOLLOWING_ERROR_TIMEOUT]:
                     self._fault(p.EMCY_FOLLOWING_ERROR, p.ERR_REG_PROFILE)
                     return
             else:

@@ -400,7 +400,11 @@ class Frame(can.Message):
     """A classical data frame that is cheap to make and to copy. python-can's ``virtual`` bus
     deep-copies every frame for every receiver, and ``can.Message.__init__`` (keyword handling,
     checks) plus the generic ``deepcopy`` were the largest costs of a cycle in fast mode. A frame
-    holds no nested objects, so a copy of its slots (and of the payload) is a deep copy."""
+    holds no nested objects, so a copy of its slots is a deep copy.
+
+    The payload is immutable ``bytes`` (``can.Message`` makes a ``bytearray``): the struct-packed
+    payload goes in as it is and every receiver's copy shares it, a copy and two allocations fewer
+    per frame and receiver. ``bytes`` reads, compares, slices and logs as a ``bytearray`` does."""
 
     __slots__ = ()
 
@@ -415,7 +419,7 @@ class Frame(can.Message):
         f.is_remote_frame = False
         f.is_error_frame = False
         f.channel = channel
-        f.data = payload = bytearray(data)
+        f.data = payload = bytes(data)
         f.dlc = len(payload)
         f.is_fd = False
         f.is_rx = is_rx
@@ -431,7 +435,8 @@ class Frame(can.Message):
         f.is_remote_frame = self.is_remote_frame
         f.is_error_frame = self.is_error_frame
         f.channel = self.channel
-        f.data = bytearray(self.data)
+        data = self.data  # bytes is immutable: shared (a bytearray put there by hand is copied)
+        f.data = data if data.__class__ is bytes else bytearray(data)
         f.dlc = self.dlc
         f.is_fd = self.is_fd
         f.is_rx = self.is_rx

@@ -218,6 +218,7 @@ class _Host:
                  peer: Callable[[], object] | None = None):
         self.bus = bus
         self.peer = peer  # an in-process drive simulator's service(), run before waiting
+        self.peer_owes = False  # co-simulation: frames sent since the drives last ran
         self.sdo_timeout = sdo_timeout
         self.nodes = nodes
         self.channel_name = _log_channel(channel_name or getattr(bus, "channel_id", None)
@@ -258,6 +259,7 @@ class _Host:
             self.logger.on_message_received(msg)  # logged as sent, even if the bus then drops it
         self.bus.send(msg)
         self.sent += 1
+        self.peer_owes = True
 
     def send_cycle(self, rpdo_ids: Sequence[int], payloads: Sequence[bytes], sync_at: float = 0.0) -> float:
         """One RPDO1 per axis, then SYNC, not before the perf_counter instant ``sync_at``: the
@@ -282,6 +284,7 @@ class _Host:
             send(msg)
             self.sent += 1
         finally:
+            self.peer_owes = True
             if self.logger is not None:
                 for msg in frames:
                     self.logger.on_message_received(msg)
@@ -291,9 +294,14 @@ class _Host:
         if self.peer is None:
             msg = self.bus.recv(timeout)
         else:
+            # co-simulation: the drives answer what is queued for them before the host looks
+            # (right after a send, asking the bus first would be an empty receive per cycle)
+            if self.peer_owes:
+                self.peer_owes = False
+                self.peer()
             msg = self.bus.recv(0.0)
             if msg is None:
-                self.peer()  # co-simulation: let the drives answer what is queued for them
+                self.peer()
                 msg = self.bus.recv(0.0 if not timeout else min(timeout, 0.001))
         if msg is None:
             return None
