@@ -101,9 +101,12 @@ class Plan:
 
     def table(self) -> dict[str, np.ndarray]:
         """Columns for plan.csv, in the order of ``TABLE_COLUMNS`` (kind as its name)."""
+        return self._table(np.asarray(KIND_NAMES, dtype=object)[self.kind.astype(np.intp)])
+
+    def _table(self, kind) -> dict:
         return {
             "index": self.index,
-            "kind": np.asarray(KIND_NAMES, dtype=object)[self.kind.astype(np.intp)],
+            "kind": kind,
             "t_start_s": self.t_start,
             "duration_s": self.duration,
             "length_mm": self.length,
@@ -119,8 +122,7 @@ class Plan:
         """``table()`` as CSV (plan.csv), with the decimals of ``TABLE_DECIMALS``."""
         from .csvformat import Labels, csv_bytes
 
-        cols = self.table()
-        cols["kind"] = Labels(KIND_NAMES, self.kind)
+        cols = self._table(Labels(KIND_NAMES, self.kind))  # kind as codes: no name per row
         decimals = [0, None] + [TABLE_DECIMALS.get(c, 6) for c in TABLE_COLUMNS[2:]]
         return csv_bytes(TABLE_COLUMNS, [cols[c] for c in TABLE_COLUMNS], decimals, trim_zeros=True)
 
