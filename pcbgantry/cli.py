@@ -342,7 +342,8 @@ def cmd_plan(args) -> int:
     m = machine_mod.load(args.machine)
     opts = _plan_options(args, sample_rate_hz=args.sample_rate)
     progress = _progress(args)
-    job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress)
+    job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress,
+                   figures=True)
     files = render_outputs(job, csv_trajectory=args.csv)
     written = write_all(args.output, files)
     for w in job.warnings:

@@ -18,12 +18,16 @@ from .errors import InputError
 from .machine import Machine, to_json_dict
 from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
 from .movetable import KIND_NAMES, Moves
-from .parallel import Pending
+from .parallel import Pending, Worker
 from .progress import Progress, null_progress
 
 PLAN_FORMAT = "pcbgantry-plan/1"
 MODES = ("print", "isolate")
 ORDER_BUDGET_S = 0.1
+# Work for the figures worker is pickled to it; above these sizes a child forked at that moment
+# (sharing the data copy-on-write) is cheaper.
+WORKER_MAX_POINTS = 2_000_000  # path vertices, for the coverage estimate
+WORKER_MAX_MOVES = 600_000  # moves, for the preview
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
@@ -70,6 +74,7 @@ class Job:
     timings_s: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     limit_report: dict | None = None  # what --limit-by-motors changed
+    worker: Worker | None = field(default=None, repr=False)  # draws the figures (see run_plan)
 
 
 def _board_bounds(layers: list[Layer]) -> tuple | None:
@@ -106,9 +111,20 @@ def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimat
     return outline_paths(layer, t.outline_tool_diameter_mm)
 
 
+def _offload(worker: Worker | None, small: bool, fn, *args) -> Pending:
+    """``fn(*args)`` on another core: in the warm worker when the arguments are small enough to
+    pickle cheaply, else in a child forked now, which shares them (matplotlib imported first)."""
+    if worker is not None and small:
+        return worker.submit(fn, *args)
+    import_for_figures()
+    return Pending(fn, *args)
+
+
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
-                timings: dict | None = None) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
-    """Toolpaths and placement for every input, then the move table (checked against travel)."""
+                timings: dict | None = None, worker: Worker | None = None,
+                ) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
+    """Toolpaths and placement for every input, then the move table (checked against travel).
+    The coverage estimate runs in ``worker`` when given, else in a forked child."""
     from .toolpath import order_paths
 
     progress = progress or null_progress()
@@ -157,8 +173,8 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         # the coverage estimate feeds only the summary: it runs on another core meanwhile
         measuring = None
         if tp.measure is not None:
-            import_for_figures()
-            measuring = Pending(tp.measure)
+            n_points = sum(len(p.coords) for p in tp.paths)
+            measuring = _offload(worker, n_points <= WORKER_MAX_POINTS, tp.measure)
         t1 = time.perf_counter()
         placed = [replace(p, coords=pl.apply(p.coords)) for p in tp.paths]
         progress.stage(f"ordering {len(placed)} paths")
@@ -200,10 +216,14 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
 
 def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind: str | None = None,
              gerber_backend: str = "gerbonara", progress: Progress | None = None,
-             margin: float | None = None) -> Job:
+             margin: float | None = None, figures: bool = False) -> Job:
     """Everything `pcbgantry plan` computes, in memory (nothing is written). With
     ``options.limit_by_motors`` the plan is re-timed so the motors can follow every move, keeping
-    ``margin`` of their available torque."""
+    ``margin`` of their available torque. With ``figures`` (the outputs will be rendered) a worker
+    process starts at once: it imports matplotlib while the board is read, then measures the
+    coverage and, in ``render_outputs``, draws the figures."""
+    # forked first, while this process has one thread and before the data is large
+    worker = Worker(warm=warm_figures) if figures else None
     from .inputs import read_inputs
     from .planner import plan_moves
 
@@ -212,7 +232,7 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     t0 = time.perf_counter()
     inputs = read_inputs(paths, kind=kind, gerber_backend=gerber_backend, progress=progress)
     timings["read"] = time.perf_counter() - t0
-    jobs, moves, placement, warnings = build_moves(inputs, machine, options, progress, timings)
+    jobs, moves, placement, warnings = build_moves(inputs, machine, options, progress, timings, worker)
     if not len(moves):
         warnings.append("no moves: every input was empty")
     t0 = time.perf_counter()
@@ -224,7 +244,7 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
         if lj.measuring is not None:
             lj.stats.update(lj.measuring.result())
             lj.measuring = None
-    job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings)
+    job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings, worker=worker)
     if options.limit_by_motors:
         from .dynamics import DEFAULT_MARGIN, validate_for_dynamics
         from .motor_limits import limit_job_by_motors
@@ -347,24 +367,50 @@ def import_for_figures() -> None:
     import matplotlib.pyplot  # noqa: F401
 
 
+def warm_figures() -> None:
+    """What a figures worker does while it waits: import matplotlib and draw once (fonts, the
+    mathtext parser and Agg are set up on first use, which costs as much again)."""
+    import_for_figures()
+    import io
+
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(2, 1))
+    ax.plot([0, 1], [0, 1])
+    ax.set_title("$t_a$ mm/s$^2$")
+    fig.tight_layout()
+    fig.savefig(io.BytesIO(), format="png", dpi=20, bbox_inches="tight")
+    plt.close(fig)
+
+
+def preview_png(data) -> bytes:
+    from .outputs import figure_png
+    from .report.preview import preview_figure
+
+    return figure_png(preview_figure(data), tight=False)
+
+
+def profile_png(plan) -> bytes | None:
+    """profile.png of the showcase move; ``plan`` may be just that move (``Plan.take``)."""
+    from .outputs import figure_png
+    from .report.profile_plot import profile_figure
+
+    fig = profile_figure(plan, showcase_move(plan), None)
+    return None if fig is None else figure_png(fig, tight=False)
+
+
 def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, object]]:
     """Every file of OUTDIR: (name, content), content being text, bytes, or a writer taking the
     path (large arrays are written by their own module, also atomically)."""
-    from .outputs import figure_png, json_text
-    from .report.preview import preview_figure
-    from .report.profile_plot import profile_figure
+    from .outputs import json_text
+    from .report.preview import preview_data
 
-    # the figures are drawn on other cores while the tables are formatted here
-    import_for_figures()
-    preview = Pending(lambda: figure_png(preview_figure(job)))
+    # the figures are drawn on another core while the tables are formatted here
+    worker, job.worker = job.worker, None
+    preview = _offload(worker, len(job.moves) <= WORKER_MAX_MOVES, preview_png, preview_data(job))
     profile = None
     if job.plan is not None and len(job.moves):
-
-        def profile_png():
-            fig = profile_figure(job.plan, showcase_move(job.plan), None)
-            return None if fig is None else figure_png(fig)
-
-        profile = Pending(profile_png)
+        profile = _offload(worker, True, profile_png, job.plan.take([showcase_move(job.plan)]))
     files: list[tuple[str, bytes | str]] = [("moves.csv", moves_csv(job.moves))]
     if job.plan is not None:
         files.append(("plan.csv", plan_csv(job.plan)))
@@ -379,4 +425,6 @@ def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, ob
         if csv_trajectory:
             files.append(("trajectory.csv", lambda path: to_csv(traj, path)))
     files.append(("summary.json", json_text(summary(job))))
+    if worker is not None:
+        worker.close()
     return files

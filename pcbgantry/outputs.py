@@ -54,9 +54,13 @@ def json_text(data) -> str:
     return json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n"
 
 
-def figure_png(fig) -> bytes:
+def figure_png(fig, tight: bool = True) -> bytes:
+    """The figure as PNG (and closed). ``tight`` crops to what is drawn, at the cost of drawing
+    twice: figures whose margins are set need not."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    # zlib level 1: a fifth of the default's time for files about a third larger
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight" if tight else None,
+                pil_kwargs={"compress_level": 1})
     import matplotlib.pyplot as plt
 
     plt.close(fig)

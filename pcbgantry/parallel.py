@@ -10,12 +10,20 @@ forked child shares the parent's memory copy-on-write, so nothing has to be pick
 only the result on the way out. Where forking is not safe or not useful (no fork, one core, other
 threads running, PCBGANTRY_SERIAL=1) the function runs in the caller when its result is asked for,
 with the same result and the same exceptions.
+
+A ``Worker`` is a child forked early, before the data exists: it imports what the work will need
+(matplotlib takes half a second) while the parent reads the board, then runs calls sent to it in
+order. Its calls and their arguments are pickled (large ones through a file in /dev/shm), so it
+suits inputs of a few tens of MB; ``Pending`` suits larger ones.
 """
 
 from __future__ import annotations
 
 import os
 import pickle
+import signal
+import struct
+import tempfile
 import threading
 import traceback
 
@@ -38,11 +46,12 @@ class Pending:
     """A call running in a forked child (or deferred, where forking is not used)."""
 
     def __init__(self, fn, *args, **kwargs):
+        deferred = kwargs.pop("_deferred", False)
         self._call = (fn, args, kwargs)
         self._pid = None
         self._done = False
         self._value = None
-        if can_fork():
+        if can_fork() and not deferred:
             r, w = os.pipe()
             pid = os.fork()
             if pid == 0:  # the child: compute, send, leave without running the parent's exit code
@@ -120,6 +129,172 @@ def both(first, second):
     if not ok:
         raise b
     return a, b
+
+
+def _failure(exc: BaseException) -> tuple:
+    try:
+        pickle.dumps(exc, protocol=pickle.HIGHEST_PROTOCOL)
+        return (False, exc)
+    except Exception:
+        return (False, ChildError("".join(traceback.format_exception(exc))))
+
+
+_INLINE_MAX = 4096  # a message longer than this goes through a file: pipes then never fill
+
+
+def _spool_dir() -> str | None:
+    return "/dev/shm" if os.access("/dev/shm", os.W_OK) else None
+
+
+def _send(fd: int, obj) -> None:
+    """One message: its pickle inline, or the name of a file holding it (the reader removes it)."""
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    if len(data) > _INLINE_MAX:
+        h, name = tempfile.mkstemp(prefix="pcbgantry-", dir=_spool_dir())
+        with os.fdopen(h, "wb") as fh:
+            fh.write(data)
+        data = b"F" + name.encode()
+    else:
+        data = b"P" + data
+    msg = struct.pack("<I", len(data)) + data
+    while msg:
+        msg = msg[os.write(fd, msg):]
+
+
+def _read_exact(fd: int, n: int) -> bytes | None:
+    parts, got = [], 0
+    while got < n:
+        b = os.read(fd, n - got)
+        if not b:
+            return None
+        parts.append(b)
+        got += len(b)
+    return b"".join(parts)
+
+
+def _receive(fd: int):
+    """The next message, or raise EOFError when the other end has closed."""
+    head = _read_exact(fd, 4)
+    if head is None:
+        raise EOFError
+    data = _read_exact(fd, struct.unpack("<I", head)[0])
+    if data is None:
+        raise EOFError
+    if data[:1] == b"F":
+        name = data[1:].decode()
+        try:
+            with open(name, "rb") as fh:
+                return pickle.loads(fh.read())
+        finally:
+            os.unlink(name)
+    return pickle.loads(data[1:])
+
+
+class Worker:
+    """A forked child that first runs ``warm()`` (imports, caches) and then the calls given to
+    ``submit`` one after another, while the parent goes on. Where forking is not used (see
+    ``can_fork``), a call runs in the caller when its result is asked for, as with ``Pending``.
+    The child ends when the worker is closed or collected, or the parent ends."""
+
+    def __init__(self, warm=None):
+        self._pid = None
+        self._results: dict[int, tuple] = {}
+        self._seq = 0
+        self._answered = 0  # results received (the child is idle when it equals _seq)
+        if not can_fork():
+            return
+        req_r, req_w = os.pipe()
+        res_r, res_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:
+            os.close(req_w)
+            os.close(res_r)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+            try:
+                if warm is not None:
+                    try:
+                        warm()
+                    except Exception:
+                        pass  # warming is an optimisation: the calls will raise what matters
+                while True:
+                    try:
+                        seq, fn, args, kwargs = _receive(req_r)
+                    except EOFError:
+                        break
+                    try:
+                        out = (True, fn(*args, **kwargs))
+                    except BaseException as exc:  # noqa: BLE001 - every failure goes back
+                        out = _failure(exc)
+                    try:
+                        _send(res_w, (seq, out))
+                    except (pickle.PicklingError, TypeError, AttributeError) as exc:
+                        _send(res_w, (seq, _failure(exc)))
+            finally:
+                os._exit(0)
+        os.close(req_r)
+        os.close(res_w)
+        self._pid, self._req, self._res = pid, req_w, res_r
+
+    @property
+    def forked(self) -> bool:
+        return self._pid is not None
+
+    def submit(self, fn, *args, **kwargs) -> "Pending | _Ticket":
+        """Run ``fn(*args, **kwargs)`` in the worker (``fn`` and the arguments must pickle);
+        returns a handle whose ``result()`` is the value, or re-raises the exception."""
+        if self._pid is None:
+            return Pending(fn, *args, _deferred=True, **kwargs)
+        self._seq += 1
+        try:
+            _send(self._req, (self._seq, fn, args, kwargs))
+        except (BrokenPipeError, OSError):
+            self._results[self._seq] = (False, ChildError("worker process is gone"))
+        return _Ticket(self, self._seq)
+
+    def _wait(self, seq: int) -> tuple:
+        while seq not in self._results:
+            try:
+                got, out = _receive(self._res)
+            except (EOFError, OSError):
+                self._results[seq] = (False, ChildError("worker process ended without a result"))
+                break
+            except Exception as exc:  # a result that does not unpickle here
+                self._results[seq] = (False, ChildError(f"worker result could not be read back: {exc}"))
+                break
+            self._results[got] = out
+            self._answered += 1
+        return self._results.pop(seq)
+
+    def close(self) -> None:
+        if self._pid is not None:
+            pid, self._pid = self._pid, None
+            for fd in (self._req, self._res):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            try:
+                if self._answered < self._seq:  # still working on calls nobody will collect
+                    os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)  # otherwise it ends at once, on the end of its input
+            except OSError:
+                pass
+
+    def __del__(self):
+        self.close()
+
+
+class _Ticket:
+    def __init__(self, worker: Worker, seq: int):
+        self._worker, self._seq, self._value = worker, seq, None
+
+    def result(self):
+        if self._value is None:
+            self._value = self._worker._wait(self._seq)
+        ok, value = self._value
+        if not ok:
+            raise value
+        return value
 
 
 GEOS_SPLIT_MIN = 2000  # geometries below which a call is not worth a thread

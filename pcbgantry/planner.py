@@ -99,6 +99,26 @@ class Plan:
     def t_end(self) -> np.ndarray:
         return self.t_start + self.duration
 
+    def take(self, rows) -> "Plan":
+        """The moves at ``rows`` (indices into this plan) as a plan of their own, each keeping its
+        ``index``, times and profile; ``junction_cap`` holds the cap before each and the one after
+        the last."""
+        from dataclasses import fields, replace
+
+        rows = np.asarray(rows, dtype=np.intp)
+        n = len(self)
+        picked = {f.name: getattr(self, f.name)[rows] for f in fields(self)
+                  if isinstance(getattr(self, f.name), np.ndarray) and getattr(self, f.name).ndim
+                  and len(getattr(self, f.name)) == n and f.name != "junction_cap"}
+        if len(self.source) != n:
+            picked.pop("source", None)
+        p = self.profile
+        profile = replace(p, **{f.name: getattr(p, f.name)[rows] for f in fields(p)
+                                if isinstance(getattr(p, f.name), np.ndarray)})
+        cap = self.junction_cap
+        caps = np.r_[cap[rows], cap[rows[-1] + 1]] if len(rows) else cap[:1]
+        return replace(self, **picked, junction_cap=caps, profile=profile)
+
     def table(self) -> dict[str, np.ndarray]:
         """Columns for plan.csv, in the order of ``TABLE_COLUMNS`` (kind as its name)."""
         return self._table(np.asarray(KIND_NAMES, dtype=object)[self.kind.astype(np.intp)])

@@ -71,3 +71,108 @@ def test_a_child_that_dies_is_an_error_not_a_hang():
 def test_a_large_result_is_not_truncated():
     big = Pending(lambda: bytes(range(256)) * 40000).result()  # 10 MB: many pipe buffers
     assert big == bytes(range(256)) * 40000
+
+
+# ----------------------------------------------------------------------------------------------
+# Worker: a child forked early that runs calls sent to it later
+
+WARMED = {"by": None}
+
+
+def warm_here():
+    WARMED["by"] = os.getpid()
+
+
+def who_warmed(x):
+    return WARMED["by"], os.getpid(), x
+
+
+def fails(msg):
+    raise KeyError(msg)
+
+
+def sleep_then(x, s):
+    import time
+
+    time.sleep(s)
+    return x
+
+
+def spool_files():
+    import glob
+
+    return set(glob.glob("/dev/shm/pcbgantry-*"))
+
+
+def test_worker_runs_calls_in_its_own_process_after_warming():
+    w = parallel.Worker(warm=warm_here)
+    try:
+        a = w.submit(who_warmed, 1)
+        b = w.submit(who_warmed, 2)
+        (wb, pb, xb), (wa, pa, xa) = b.result(), a.result()  # asked out of order
+        assert (xa, xb) == (1, 2)
+        if w.forked:
+            assert pa == pb != os.getpid()
+            assert wa == wb == pa  # warm() ran in the worker before the calls
+            assert WARMED["by"] is None  # ... and not here
+        else:
+            assert pa == os.getpid()
+    finally:
+        w.close()
+
+
+def test_worker_large_arguments_and_results_round_trip_and_leave_no_file():
+    before = spool_files()
+    a = np.random.default_rng(3).standard_normal((500, 500))  # 2 MB: through a spool file
+    w = parallel.Worker()
+    try:
+        got = w.submit(np.linalg.inv, a).result()
+        assert np.array_equal(got, np.linalg.inv(a))
+    finally:
+        w.close()
+    assert spool_files() <= before
+
+
+def test_worker_exceptions_come_back_and_the_worker_goes_on():
+    w = parallel.Worker()
+    try:
+        bad = w.submit(fails, "no such aperture D11")
+        good = w.submit(who_warmed, 5)
+        with pytest.raises(KeyError, match="D11"):
+            bad.result()
+        assert good.result()[2] == 5
+    finally:
+        w.close()
+
+
+def test_worker_serial_when_asked(monkeypatch):
+    monkeypatch.setenv("PCBGANTRY_SERIAL", "1")
+    w = parallel.Worker(warm=warm_here)
+    assert not w.forked
+    assert w.submit(who_warmed, 7).result()[1:] == (os.getpid(), 7)
+    w.close()
+
+
+def test_a_killed_worker_is_an_error_not_a_hang():
+    w = parallel.Worker()
+    if not w.forked:  # one core or no fork: the call runs here, nothing to kill
+        assert w.submit(sleep_then, 1, 0).result() == 1
+        return
+    t = w.submit(sleep_then, 1, 30)
+    os.kill(w._pid, signal.SIGKILL)
+    with pytest.raises(ChildError):
+        t.result()
+    w.close()
+
+
+def test_closing_a_busy_worker_does_not_wait_for_it():
+    import time
+
+    w = parallel.Worker()
+    if not w.forked:  # the call would run here when asked for; it is never asked
+        w.close()
+        return
+    w.submit(sleep_then, 1, 30)
+    t0 = time.perf_counter()
+    w.close()
+    assert time.perf_counter() - t0 < 10

@@ -335,3 +335,25 @@ def test_profile_figure_and_speed_colours(tmp_path):
     assert rgba.shape == (len(plan), 4)
     with pytest.raises(IndexError):
         profile_figure(plan, 5, tmp_path / "x.png")
+
+
+def test_take_gives_those_moves_as_a_plan_of_their_own():
+    plan = plan_moves(program(np.random.default_rng(5)), default_machine())
+    rows = np.array([7, 0, len(plan) - 1, 40])
+    sub = plan.take(rows)
+    assert len(sub) == 4 and len(sub.profile) == 4
+    for f in ("index", "kind", "t_start", "duration", "length", "v_entry", "v_peak", "v_exit", "a", "blend"):
+        assert np.array_equal(getattr(sub, f), getattr(plan, f)[rows]), f
+    assert np.array_equal(sub.junction_cap, np.r_[plan.junction_cap[rows], plan.junction_cap[rows[-1] + 1]])
+    # the same motion: each move's profile evaluated at the same local times
+    t = np.linspace(0, 1, 50)
+    for k, i in enumerate(rows):
+        tt = t * plan.profile.duration[i]
+        got = sub.profile.evaluate(np.full(50, k), tt)
+        want = plan.profile.evaluate(np.full(50, i), tt)
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w)
+    # and the same plan.csv rows
+    full = plan.csv_bytes().decode().splitlines()
+    part = sub.csv_bytes().decode().splitlines()
+    assert part[0] == full[0] and part[1:] == [full[1 + i] for i in rows]

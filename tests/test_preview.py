@@ -38,3 +38,51 @@ def test_polyline_draws_every_segment_and_nothing_else(steps):
 def test_empty():
     x, y = _polyline(np.zeros((0, 3)), np.zeros((0, 3)))
     assert len(x) == 0 and len(y) == 0
+
+
+def test_preview_data_sent_to_another_process_draws_the_same_picture():
+    import pickle
+    from pathlib import Path
+
+    from pcbgantry.job import PlanOptions, preview_png, run_plan
+    from pcbgantry.machine import default_machine
+    from pcbgantry.report.preview import preview_data
+
+    sample = Path(__file__).resolve().parents[1] / "samples" / "blinky" / "blinky-F_Cu.gbr"
+    job = run_plan([str(sample)], default_machine(), PlanOptions())
+    data = preview_data(job)
+    assert len(data.start) == len(job.moves) and data.speed is not None
+    assert data.copper and data.copper[0][0] == "copper_top"
+    again = pickle.loads(pickle.dumps(data, protocol=pickle.HIGHEST_PROTOCOL))
+    assert preview_png(again) == preview_png(job)  # preview_figure takes a job as well
+
+
+def test_plan_with_a_figures_worker_writes_what_the_serial_run_writes(tmp_path, monkeypatch):
+    """The worker measures coverage and draws the figures: the files are the same."""
+    import json
+    from pathlib import Path
+
+    from pcbgantry.job import PlanOptions, render_outputs, run_plan
+    from pcbgantry.machine import default_machine
+
+    sample = Path(__file__).resolve().parents[1] / "samples" / "blinky" / "blinky-F_Cu.gbr"
+    out = {}
+    for serial in ("0", "1"):
+        monkeypatch.setenv("PCBGANTRY_SERIAL", serial)
+        job = run_plan([str(sample)], default_machine(), PlanOptions(), figures=True)
+        assert (job.worker is not None and job.worker.forked) == (serial == "0" and parallel_ok())
+        files = dict(render_outputs(job))
+        summary = json.loads(files.pop("summary.json"))
+        summary.pop("timings_s", None)
+        out[serial] = (files, summary)
+    (fa, sa), (fb, sb) = out["0"], out["1"]
+    assert sa["coverage"] == sb["coverage"] and sa["coverage"]["coverage"] > 0.98
+    assert fa.keys() == fb.keys() >= {"moves.csv", "plan.csv", "preview.png", "profile.png"}
+    for k in fa:
+        assert fa[k] == fb[k], k
+
+
+def parallel_ok():
+    from pcbgantry import parallel
+
+    return parallel.cores() >= 2

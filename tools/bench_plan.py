@@ -59,7 +59,7 @@ def run_case(files: list[str], outdir: str) -> dict:
     # the synthetic board is larger than the default travel
     m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}}, base=m)
     t0, c0 = time.perf_counter(), time.process_time()
-    job = run_plan(files, m, PlanOptions())
+    job = run_plan(files, m, PlanOptions(), figures=True)
     t1 = time.perf_counter()
     write_all(outdir, render_outputs(job))
     t2, c2 = time.perf_counter(), time.process_time()

@@ -6,6 +6,8 @@ dashed grey; drill hits are dots. Line collections keep it fast on boards of 1e5
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..movetable import CUT, DRILL, PRINT, TRAVEL
@@ -51,57 +53,86 @@ def _compound_path(geom):
     return MplPath(coords, codes)
 
 
-def preview_figure(job):
-    import matplotlib
+@dataclass
+class PreviewData:
+    """What preview.png shows, as plain values (small enough to send to another process)."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    copper: list  # (role, shapely geometry as placed on the machine)
+    start: np.ndarray  # (N, 3) move starts, machine mm
+    end: np.ndarray  # (N, 3)
+    kind: np.ndarray  # (N,) move kinds
+    speed: np.ndarray | None  # (N,) planned peak speed (mm/s) where the job is timed
+    title: str
+
+
+def preview_data(job) -> PreviewData:
+    """The preview of a Job: copper placed as the job placed it, moves, planned speeds."""
     import shapely
-    from matplotlib.patches import PathPatch
+
     from ..board.layer import Layer
 
-    fig, ax = plt.subplots(figsize=(9, 7))
-    # Copper, placed as the job placed it.
-    colours = {"copper_top": "#d9a441", "copper_bottom": "#6fa8dc", "other": "#c9b37e"}
+    copper = []
     for lj in job.layers:
         src = lj.source
         if not isinstance(src, Layer) or src.kind != "gerber" or src.role == "outline" or src.dark.is_empty:
             continue
-        placed = shapely.transform(src.dark, lj.placement.apply)
+        copper.append((src.role, shapely.transform(src.dark, lj.placement.apply)))
+    mv, plan = job.moves, job.plan
+    speed = np.asarray(plan.v_peak) if plan is not None and len(plan.v_peak) == len(mv) else None
+    title = f"{len(mv)} moves"
+    if plan is not None:
+        title += f", cycle time {plan.cycle_time:.2f} s ({job.options.profile})"
+    return PreviewData(copper, np.asarray(mv.start), np.asarray(mv.end), np.asarray(mv.kind), speed, title)
+
+
+def preview_figure(data):
+    """The preview figure of ``data`` (a PreviewData, or a Job)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import PathPatch
+
+    if not isinstance(data, PreviewData):
+        data = preview_data(data)
+    fig, ax = plt.subplots(figsize=(9, 7))
+    # set margins (saved without bbox "tight", which would draw every segment twice)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.07, top=0.95)
+    colours = {"copper_top": "#d9a441", "copper_bottom": "#6fa8dc", "other": "#c9b37e"}
+    for role, placed in data.copper:
         path = _compound_path(placed)
         if path is not None:
             # add_artist, not add_patch: the limits come from the moves, and add_patch's limit
             # update walks every vertex in Python.
-            ax.add_artist(PathPatch(path, facecolor=colours.get(src.role, "#c9b37e"), edgecolor="none",
+            ax.add_artist(PathPatch(path, facecolor=colours.get(role, "#c9b37e"), edgecolor="none",
                                     alpha=0.45, zorder=1))
 
-    mv = job.moves
-    if len(mv):
-        travel = mv.kind == TRAVEL
-        ax.plot(*_polyline(mv.start[travel], mv.end[travel]), color="0.55", lw=0.5, ls=(0, (3, 3)),
+    kind, start, end = data.kind, data.start, data.end
+    if len(kind):
+        travel = kind == TRAVEL
+        ax.plot(*_polyline(start[travel], end[travel]), color="0.55", lw=0.5, ls=(0, (3, 3)),
                 zorder=2, label="travel")
-        work = (mv.kind == PRINT) | (mv.kind == CUT)
-        plan = job.plan
-        if plan is not None and work.any() and len(plan.v_peak) == len(mv):
+        work = (kind == PRINT) | (kind == CUT)
+        if data.speed is not None and work.any():
             # Speed classes, each one line: a LineCollection builds a Path per segment (seconds
             # on 1e5 moves); this stays well under one.
-            speed = np.asarray(plan.v_peak)[work]
+            speed = data.speed[work]
             top = max(float(speed.max()), 1e-9)
             cmap = plt.get_cmap("viridis")
             edges = np.linspace(0, top, SPEED_CLASSES + 1)
             cls = np.clip(np.searchsorted(edges, speed, side="right") - 1, 0, SPEED_CLASSES - 1)
-            s0, e0 = mv.start[work], mv.end[work]
+            s0, e0 = start[work], end[work]
             for c in np.unique(cls):
                 sel = cls == c
                 ax.plot(*_polyline(s0[sel], e0[sel]), color=cmap((c + 0.5) / SPEED_CLASSES), lw=0.9, zorder=3)
             sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, top))
             fig.colorbar(sm, ax=ax, label="planned peak speed (mm/s)", shrink=0.8)
         else:
-            ax.plot(*_polyline(mv.start[work], mv.end[work]), color="#7a1f1f", lw=0.9, zorder=3, label="work")
-        drill = mv.kind == DRILL
+            ax.plot(*_polyline(start[work], end[work]), color="#7a1f1f", lw=0.9, zorder=3, label="work")
+        drill = kind == DRILL
         if drill.any():
-            ax.plot(mv.start[drill, 0], mv.start[drill, 1], "o", ms=3, mfc="none", mec="k", zorder=4, label="drill")
-        pts = np.concatenate([mv.start[:, :2], mv.end[:, :2]])
+            ax.plot(start[drill, 0], start[drill, 1], "o", ms=3, mfc="none", mec="k", zorder=4, label="drill")
+        pts = np.concatenate([start[:, :2], end[:, :2]])
         lo, hi = pts.min(0), pts.max(0)
         pad = 0.03 * max(hi[0] - lo[0], hi[1] - lo[1], 1.0)
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
@@ -109,9 +140,6 @@ def preview_figure(job):
     ax.set_aspect("equal")
     ax.set_xlabel("machine X (mm)")
     ax.set_ylabel("machine Y (mm)")
-    title = f"{len(mv)} moves"
-    if job.plan is not None:
-        title += f", cycle time {job.plan.cycle_time:.2f} s ({job.options.profile})"
-    ax.set_title(title)
+    ax.set_title(data.title)
     ax.grid(True, lw=0.3, alpha=0.5)
     return fig

@@ -65,12 +65,13 @@ def profile_figure(plan, index: int, path, n_points: int = 400):
     ax.set_xlim(0, max(T, 1e-12))
     ax.set_ylim(0, max(float(np.max(v)) * 1.12, 1e-9))
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
+    # set margins: tight_layout measures every text again (a third of the drawing time)
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.12, top=0.91)
     if path is None:
         return fig
     from ..outputs import figure_png, write_bytes_atomic
 
-    write_bytes_atomic(path, figure_png(fig))
+    write_bytes_atomic(path, figure_png(fig, tight=False))
     return str(path)
 
 

@@ -9,6 +9,7 @@ the pen cannot be printed without spill and are left out and counted.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -424,12 +425,9 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
         "print_length_mm": total_length(paths),
     }
 
-    def measure() -> dict:
-        t2 = time.perf_counter()
-        excluded = narrow_area(d, narrow, pads[narrow_pads], layer.pads)
-        out = measure_coverage(layer.dark, paths, pen, excluded, method=coverage)
-        out["coverage_s"] = round(time.perf_counter() - t2, 4)
-        return out
+    # a plain function and its arguments, so it can be pickled to a worker process
+    measure = functools.partial(_measure_print, d, narrow, pads[narrow_pads], layer.pads, layer.dark, paths,
+                                pen, coverage)
 
     timing["total_s"] = time.perf_counter() - t0
     if coverage and not defer_coverage:
@@ -437,6 +435,14 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
         timing["total_s"] = time.perf_counter() - t0
     stats["timing"] = {k: round(v, 4) for k, v in timing.items()}
     return Toolpaths(paths, stats, measure if coverage and defer_coverage else None)
+
+
+def _measure_print(draws, narrow, narrow_pads, pads, dark, paths, pen, method) -> dict:
+    t0 = time.perf_counter()
+    excluded = narrow_area(draws, narrow, narrow_pads, pads)
+    out = measure_coverage(dark, paths, pen, excluded, method=method)
+    out["coverage_s"] = round(time.perf_counter() - t0, 4)
+    return out
 
 
 def narrow_area(draws, narrow: np.ndarray, narrow_pads: np.ndarray, pads):
