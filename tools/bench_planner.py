@@ -4,7 +4,8 @@
 Programs of N moves made of zigzags (fill-like print passes) and arcs split into chords by
 GRBL's chord rule, built with numpy (no parsing). Prints, per size: planning rate (moves/s,
 excluding building the moves), sampling rate (samples/s), each by wall time and by CPU time
-(time.process_time: the machine may be shared, wall time then says more about the neighbours),
+(time.process_time: the machine may be shared, wall time then says more about the neighbours;
+for sampling also the median of the calls and the load average when they ran),
 the peak memory of each (tracemalloc, which numpy reports its buffers to, in a separate untimed
 call; and the maximum resident set of a fresh subprocess per case, which includes the program
 and for sampling the plan), and Ruckig's per-move calculate() rate on the same moves (one axis
@@ -71,16 +72,19 @@ def synthetic_program(n: int, seed: int = 0) -> Moves:
                  np.zeros(n, np.int32), r, np.zeros(n), ["synthetic"])
 
 
-def best_of(f, repeat):
-    """(best wall s, best CPU s, last result) over ``repeat`` calls."""
+def best_of(f, repeat, times=None):
+    """(best wall s, best CPU s, last result) over ``repeat`` calls; ``times``, a list, gets the
+    (wall, CPU) of every call."""
     wall = cpu = math.inf
     out = None
     for _ in range(repeat):
         out = None
         t0, c0 = time.perf_counter(), time.process_time()
         out = f()
-        wall = min(wall, time.perf_counter() - t0)
-        cpu = min(cpu, time.process_time() - c0)
+        w, c = time.perf_counter() - t0, time.process_time() - c0
+        wall, cpu = min(wall, w), min(cpu, c)
+        if times is not None:
+            times.append((w, c))
     return wall, cpu, out
 
 
@@ -125,7 +129,7 @@ def run_case(case, n, samples, repeat, ruckig_n):
     """One case in this (fresh) process; returns a dict (printed as JSON by --case)."""
     m = default_machine()
     mv = synthetic_program(n)
-    res = {"case": case, "n": len(mv)}
+    res = {"case": case, "n": len(mv), "repeat": repeat}
     if case == "plan":
         rss0 = maxrss_mb()
         wall, cpu, plan = best_of(lambda: plan_moves(mv, m), repeat)
@@ -136,8 +140,11 @@ def run_case(case, n, samples, repeat, ruckig_n):
         plan = plan_moves(mv, m)
         rate_hz = samples / plan.cycle_time
         rss0 = maxrss_mb()
-        wall, cpu, traj = best_of(lambda: sample(plan, m, rate_hz), repeat)
-        res.update(wall=wall, cpu=cpu, n_samples=len(traj), rate_hz=rate_hz, rss_before=rss0, rss=maxrss_mb())
+        times = []
+        wall, cpu, traj = best_of(lambda: sample(plan, m, rate_hz), repeat, times)
+        res.update(wall=wall, cpu=cpu, n_samples=len(traj), rate_hz=rate_hz, rss_before=rss0,
+                   rss=maxrss_mb(), wall_median=sorted(w for w, _ in times)[len(times) // 2],
+                   cpu_median=sorted(c for _, c in times)[len(times) // 2], load=os.getloadavg()[0])
         del traj
         res["tracemalloc"] = peak_mb(lambda: sample(plan, m, rate_hz))
     return res
@@ -176,6 +183,7 @@ def main(argv=None):
               f"samples/s ({s['n_samples']:,} at {s['rate_hz']:.0f} Hz in {s['wall'] * 1e3:.0f} / "
               f"{s['cpu'] * 1e3:.0f} ms; peak {s['tracemalloc']:.0f} MB / RSS {s['rss']:.0f} MB "
               f"({s['rss_before']:.0f}))")
+        print(_median_line(s))
         if p["ruckig_rate"]:
             rk, rkc = p["ruckig_rate"], p["ruckig_cpu_rate"]
             print(f"  ruckig calculate()  : {rk:12,.0f} / {rkc:12,.0f} moves/s   (per move, on the first "
@@ -188,6 +196,15 @@ def main(argv=None):
               f"{s['n_samples'] / s['wall']:12,.0f} / {s['n_samples'] / s['cpu']:12,.0f} samples/s "
               f"({s['n_samples']:,} samples in {s['wall'] * 1e3:.0f} / {s['cpu'] * 1e3:.0f} ms; "
               f"peak {s['tracemalloc']:.0f} MB / RSS {s['rss']:.0f} MB ({s['rss_before']:.0f}))")
+        print(_median_line(s))
+
+
+def _median_line(s):
+    """The median of the sampling calls beside the best (a shared machine: the best says what the
+    code can do, the median what a call took), and the load average when they ran."""
+    return (f"  (median of {s['repeat']}: {s['n_samples'] / s['wall_median']:12,.0f} / "
+            f"{s['n_samples'] / s['cpu_median']:12,.0f} samples/s, {s['wall_median'] * 1e3:.0f} / "
+            f"{s['cpu_median'] * 1e3:.0f} ms; load {s['load']:.1f})")
 
 
 if __name__ == "__main__":
