@@ -28,6 +28,7 @@ ORDER_BUDGET_S = 0.1
 # (sharing the data copy-on-write) is cheaper.
 WORKER_MAX_POINTS = 2_000_000  # path vertices, for the coverage estimate
 WORKER_MAX_MOVES = 600_000  # moves, for the preview
+CSV_CHILD_MIN_ROWS = 300_000  # moves.csv of more rows is formatted on another core
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
@@ -75,6 +76,13 @@ class Job:
     warnings: list[str] = field(default_factory=list)
     limit_report: dict | None = None  # what --limit-by-motors changed
     worker: Worker | None = field(default=None, repr=False)  # draws the figures (see run_plan)
+
+    def collect_measurements(self) -> None:
+        """Wait for the layers' measurements still running elsewhere (coverage) into their stats."""
+        for lj in self.layers:
+            if lj.measuring is not None:
+                pending, lj.measuring = lj.measuring, None
+                lj.stats.update(pending.result())
 
 
 def _board_bounds(layers: list[Layer]) -> tuple | None:
@@ -220,10 +228,12 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     """Everything `pcbgantry plan` computes, in memory (nothing is written). With
     ``options.limit_by_motors`` the plan is re-timed so the motors can follow every move, keeping
     ``margin`` of their available torque. With ``figures`` (the outputs will be rendered) a worker
-    process starts at once: it imports matplotlib while the board is read, then measures the
-    coverage and, in ``render_outputs``, draws the figures."""
+    process starts at once (two lanes: the second forked from the first once warm): it imports
+    matplotlib while the board is read, then measures the coverage (collected into the layers'
+    stats by ``Job.collect_measurements``, which ``summary`` calls) and, in ``render_outputs``,
+    draws the figures."""
     # forked first, while this process has one thread and before the data is large
-    worker = Worker(warm=warm_figures) if figures else None
+    worker = Worker(warm=warm_figures, lanes=2) if figures else None
     from .inputs import read_inputs
     from .planner import plan_moves
 
@@ -240,11 +250,9 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     plan = plan_moves(moves, machine, profile=options.profile, blend_s=options.blend_s,
                       jerk_mm_s3=options.jerk_mm_s3, junction_deviation_mm=options.junction_deviation_mm)
     timings["plan"] = time.perf_counter() - t0
-    for lj in jobs:
-        if lj.measuring is not None:
-            lj.stats.update(lj.measuring.result())
-            lj.measuring = None
     job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings, worker=worker)
+    if worker is None:
+        job.collect_measurements()  # else when the summary is made, the worker working meanwhile
     if options.limit_by_motors:
         from .dynamics import DEFAULT_MARGIN, validate_for_dynamics
         from .motor_limits import limit_job_by_motors
@@ -296,6 +304,7 @@ def _lengths_by_kind(moves: Moves) -> dict:
 
 
 def summary(job: Job) -> dict:
+    job.collect_measurements()
     moves = job.moves
     if len(moves):
         pts = np.concatenate([moves.start, moves.end])
@@ -411,9 +420,13 @@ def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, ob
     profile = None
     if job.plan is not None and len(job.moves):
         profile = _offload(worker, True, profile_png, job.plan.take([showcase_move(job.plan)]))
-    files: list[tuple[str, bytes | str]] = [("moves.csv", moves_csv(job.moves))]
-    if job.plan is not None:
-        files.append(("plan.csv", plan_csv(job.plan)))
+    # a large moves.csv is formatted in a child meanwhile (its text comes back by pipe)
+    moves_table = Pending(moves_csv, job.moves) if len(job.moves) > CSV_CHILD_MIN_ROWS else None
+    plan_table = plan_csv(job.plan) if job.plan is not None else None
+    files: list[tuple[str, bytes | str]] = [
+        ("moves.csv", moves_table.result() if moves_table is not None else moves_csv(job.moves))]
+    if plan_table is not None:
+        files.append(("plan.csv", plan_table))
     files.append(("preview.png", preview.result()))
     if profile is not None and (png := profile.result()) is not None:
         files.append(("profile.png", png))

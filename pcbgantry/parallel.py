@@ -190,107 +190,162 @@ def _receive(fd: int):
     return pickle.loads(data[1:])
 
 
-class Worker:
-    """A forked child that first runs ``warm()`` (imports, caches) and then the calls given to
-    ``submit`` one after another, while the parent goes on. Where forking is not used (see
-    ``can_fork``), a call runs in the caller when its result is asked for, as with ``Pending``.
-    The child ends when the worker is closed or collected, or the parent ends."""
+def _serve(req_r: int, res_w: int) -> None:
+    """A worker's loop: run each call received, send back its result, until the input ends."""
+    while True:
+        try:
+            seq, fn, args, kwargs = _receive(req_r)
+        except EOFError:
+            return
+        try:
+            out = (True, fn(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - every failure goes back
+            out = _failure(exc)
+        try:
+            _send(res_w, (seq, out))
+        except (pickle.PicklingError, TypeError, AttributeError) as exc:
+            _send(res_w, (seq, _failure(exc)))
 
-    def __init__(self, warm=None):
-        self._pid = None
-        self._results: dict[int, tuple] = {}
-        self._seq = 0
-        self._answered = 0  # results received (the child is idle when it equals _seq)
+
+def _close(*fds: int) -> None:
+    for fd in fds:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+class _Lane:
+    """One worker process as the parent sees it: its pipes, its pid once known, its calls."""
+
+    def __init__(self, req: int, res: int, pid: int | None):
+        self.req, self.res, self.pid = req, res, pid
+        self.seq = 0
+        self.answered = 0
+        self.results: dict[int, tuple] = {}
+        self.open = True
+
+    @property
+    def busy(self) -> int:
+        return self.seq - self.answered
+
+    def read(self) -> None:
+        """Take in the lane's next message: a result, or the pid a sibling lane starts with."""
+        msg = _receive(self.res)
+        if msg[0] == "pid":
+            self.pid = msg[1]
+        else:
+            self.results[msg[0]] = msg[1]
+            self.answered += 1
+
+
+class Worker:
+    """Forked children that first run ``warm()`` (imports, caches) and then the calls given to
+    ``submit``, each lane one call after another, while the parent goes on. With ``lanes`` > 1
+    the first child forks the others once warm, so they start warm too. Where forking is not
+    used (see ``can_fork``), a call runs in the caller when its result is asked for, as with
+    ``Pending``. The children end when the worker is closed or collected, or the parent ends."""
+
+    def __init__(self, warm=None, lanes: int = 1):
+        self._lanes: list[_Lane] = []
         if not can_fork():
             return
-        req_r, req_w = os.pipe()
-        res_r, res_w = os.pipe()
+        pipes = [(os.pipe(), os.pipe()) for _ in range(max(1, lanes))]  # ((req_r, req_w), (res_r, res_w))
         pid = os.fork()
         if pid == 0:
-            os.close(req_w)
-            os.close(res_r)
             signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
             try:
+                for (_, req_w), (res_r, _) in pipes:
+                    _close(req_w, res_r)
                 if warm is not None:
                     try:
                         warm()
                     except Exception:
                         pass  # warming is an optimisation: the calls will raise what matters
-                while True:
+                siblings = []
+                for k in range(1, len(pipes)):
+                    child = os.fork()
+                    if child == 0:
+                        for j, ((req_r, _), (_, res_w)) in enumerate(pipes):
+                            if j == 0 or j > k:  # the ones still open in the first lane
+                                _close(req_r, res_w)
+                        (req_r, _), (_, res_w) = pipes[k]
+                        _send(res_w, ("pid", os.getpid()))
+                        try:
+                            _serve(req_r, res_w)
+                        finally:
+                            os._exit(0)
+                    siblings.append(child)
+                    _close(pipes[k][0][0], pipes[k][1][1])
+                (req_r, _), (_, res_w) = pipes[0]
+                _serve(req_r, res_w)
+                _close(req_r, res_w)
+                for child in siblings:
                     try:
-                        seq, fn, args, kwargs = _receive(req_r)
-                    except EOFError:
-                        break
-                    try:
-                        out = (True, fn(*args, **kwargs))
-                    except BaseException as exc:  # noqa: BLE001 - every failure goes back
-                        out = _failure(exc)
-                    try:
-                        _send(res_w, (seq, out))
-                    except (pickle.PicklingError, TypeError, AttributeError) as exc:
-                        _send(res_w, (seq, _failure(exc)))
+                        os.waitpid(child, 0)
+                    except OSError:
+                        pass
             finally:
                 os._exit(0)
-        os.close(req_r)
-        os.close(res_w)
-        self._pid, self._req, self._res = pid, req_w, res_r
+        for k, ((req_r, req_w), (res_r, res_w)) in enumerate(pipes):
+            _close(req_r, res_w)
+            self._lanes.append(_Lane(req_w, res_r, pid if k == 0 else None))
 
     @property
     def forked(self) -> bool:
-        return self._pid is not None
+        return bool(self._lanes) and self._lanes[0].open
 
     def submit(self, fn, *args, **kwargs) -> "Pending | _Ticket":
-        """Run ``fn(*args, **kwargs)`` in the worker (``fn`` and the arguments must pickle);
-        returns a handle whose ``result()`` is the value, or re-raises the exception."""
-        if self._pid is None:
+        """Run ``fn(*args, **kwargs)`` in the least busy lane (``fn`` and the arguments must
+        pickle); returns a handle whose ``result()`` is the value, or re-raises the exception."""
+        if not self.forked:
             return Pending(fn, *args, _deferred=True, **kwargs)
-        self._seq += 1
+        lane = min(self._lanes, key=lambda l: l.busy)
+        lane.seq += 1
         try:
-            _send(self._req, (self._seq, fn, args, kwargs))
-        except (BrokenPipeError, OSError):
-            self._results[self._seq] = (False, ChildError("worker process is gone"))
-        return _Ticket(self, self._seq)
-
-    def _wait(self, seq: int) -> tuple:
-        while seq not in self._results:
-            try:
-                got, out = _receive(self._res)
-            except (EOFError, OSError):
-                self._results[seq] = (False, ChildError("worker process ended without a result"))
-                break
-            except Exception as exc:  # a result that does not unpickle here
-                self._results[seq] = (False, ChildError(f"worker result could not be read back: {exc}"))
-                break
-            self._results[got] = out
-            self._answered += 1
-        return self._results.pop(seq)
+            _send(lane.req, (lane.seq, fn, args, kwargs))
+        except OSError:
+            lane.results[lane.seq] = (False, ChildError("worker process is gone"))
+            lane.answered += 1
+        return _Ticket(lane, lane.seq)
 
     def close(self) -> None:
-        if self._pid is not None:
-            pid, self._pid = self._pid, None
-            for fd in (self._req, self._res):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+        if not self.forked:
+            return
+        for lane in self._lanes:
+            lane.open = False
             try:
-                if self._answered < self._seq:  # still working on calls nobody will collect
-                    os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)  # otherwise it ends at once, on the end of its input
-            except OSError:
+                while lane.busy and lane.pid is None:  # a sibling's pid comes first on its pipe
+                    lane.read()
+                if lane.busy:  # still working on calls nobody will collect
+                    os.kill(lane.pid, signal.SIGKILL)
+            except (EOFError, OSError, Exception):
                 pass
+            _close(lane.req, lane.res)  # an idle lane ends at once, on the end of its input
+        try:
+            os.waitpid(self._lanes[0].pid, 0)  # the first lane waits for its siblings
+        except OSError:
+            pass
 
     def __del__(self):
         self.close()
 
 
 class _Ticket:
-    def __init__(self, worker: Worker, seq: int):
-        self._worker, self._seq, self._value = worker, seq, None
+    def __init__(self, lane: _Lane, seq: int):
+        self._lane, self._seq, self._value = lane, seq, None
 
     def result(self):
         if self._value is None:
-            self._value = self._worker._wait(self._seq)
+            lane = self._lane
+            while self._seq not in lane.results:
+                try:
+                    lane.read()
+                except (EOFError, OSError):
+                    lane.results[self._seq] = (False, ChildError("worker process ended without a result"))
+                except Exception as exc:  # a result that does not unpickle here
+                    lane.results[self._seq] = (False, ChildError(f"worker result could not be read back: {exc}"))
+            self._value = lane.results.pop(self._seq)
         ok, value = self._value
         if not ok:
             raise value

@@ -159,7 +159,7 @@ def test_a_killed_worker_is_an_error_not_a_hang():
         assert w.submit(sleep_then, 1, 0).result() == 1
         return
     t = w.submit(sleep_then, 1, 30)
-    os.kill(w._pid, signal.SIGKILL)
+    os.kill(w._lanes[0].pid, signal.SIGKILL)
     with pytest.raises(ChildError):
         t.result()
     w.close()
@@ -173,6 +173,36 @@ def test_closing_a_busy_worker_does_not_wait_for_it():
         w.close()
         return
     w.submit(sleep_then, 1, 30)
+    t0 = time.perf_counter()
+    w.close()
+    assert time.perf_counter() - t0 < 10
+
+
+def test_two_lanes_start_warm_and_run_calls_side_by_side():
+    w = parallel.Worker(warm=warm_here, lanes=2)
+    try:
+        a = w.submit(sleep_then, "a", 1.0)  # the idle lanes take one each
+        b = w.submit(who_warmed, "b")
+        wb, pb, _ = b.result()
+        assert a.result() == "a"
+        if w.forked:
+            pa = w.submit(who_warmed, "c")  # both lanes idle again: the first takes it
+            # the sibling was forked from the first lane after warm() ran there
+            assert wb == w._lanes[0].pid and pb not in (wb, os.getpid())
+            assert pa.result()[1] == wb
+    finally:
+        w.close()
+
+
+def test_a_busy_sibling_lane_is_killed_on_close():
+    import time
+
+    w = parallel.Worker(lanes=2)
+    if not w.forked:
+        w.close()
+        return
+    w.submit(sleep_then, 1, 0)  # lane 0
+    w.submit(sleep_then, 2, 30)  # lane 1, still busy at close
     t0 = time.perf_counter()
     w.close()
     assert time.perf_counter() - t0 < 10
