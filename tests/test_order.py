@@ -110,3 +110,72 @@ def test_large_random_bhh_and_speed():
     assert 0.70 <= ratio <= 0.7124 * 1.25
     assert cpu < 3.0
     assert len(out) == n
+
+
+def greedy_reference(xy, owner, first, last, is_loop, start):
+    """The greedy pass by brute force: always the nearest entry point of a path not yet visited,
+    ties to the lower point index (what order._nearest_neighbour documents)."""
+    alive = np.ones(len(xy), bool)
+    cur = np.asarray(start, float)
+    chosen = []
+    for _ in range(len(first)):
+        dx, dy = xy[:, 0] - cur[0], xy[:, 1] - cur[1]
+        d2 = np.where(alive, dx * dx + dy * dy, np.inf)
+        q = int(np.flatnonzero(d2 == d2.min()).min())
+        chosen.append(q)
+        p = owner[q]
+        alive[first[p]:last[p]] = False
+        single = is_loop[p] or last[p] - first[p] == 1
+        cur = xy[q] if single else xy[first[p] + last[p] - 1 - q]
+    return np.array(chosen)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_greedy_pass_is_exact_nearest_with_ties_by_index(seed):
+    from pcbgantry.toolpath import order as O
+
+    rng = np.random.default_rng(seed)
+    # integer coordinates: many equal distances; drill hits, open paths, loops (several entries)
+    paths = points(rng.integers(0, 30, (150, 2)))
+    paths += [Path(rng.integers(0, 30, (int(rng.integers(2, 5)), 2)).astype(float), "print", f"l{i}")
+              for i in range(150)]
+    for i in range(40):
+        c = rng.integers(0, 30, 2) + np.array([[0, 0], [3, 0], [3, 3], [0, 3], [0, 0]]) * (1 + i % 3)
+        paths.append(Path(c.astype(float), "print", f"ring {i}", closed=True))
+    f = O._Flat(paths)
+    xy, owner, vert, first, last = O._entry_points(f)
+    start = np.array([15.0, 15.0])
+    got = O._nearest_neighbour(xy, owner, first, last, f.loop, start,
+                               O._neighbour_lists(xy, owner, first, last))
+    np.testing.assert_array_equal(got, greedy_reference(xy, owner, first, last, f.loop, start))
+    out, st = order_paths(paths, (15, 15))
+    check_same_paths(paths, out)
+    assert st["travel_after_mm"] == pytest.approx(travel_mm(out, (15, 15)))
+
+
+def test_loops_rotated_and_paths_reversed_correctly_on_a_large_board():
+    rng = np.random.default_rng(8)
+    paths = []
+    for i in range(3000):
+        o = rng.random(2) * 200
+        if i % 3 == 0:
+            t = np.linspace(0, 2 * np.pi, int(rng.integers(4, 30)), endpoint=False)
+            ring = o + np.c_[np.cos(t), np.sin(t)] * rng.uniform(0.2, 3)
+            paths.append(Path(np.vstack([ring, ring[:1]]), "isolate", f"ring {i}", closed=True))
+        else:
+            walk = o + np.cumsum(rng.normal(size=(int(rng.integers(1, 6)), 2)), axis=0)
+            paths.append(Path(walk, "print", f"p {i}"))
+    out, st = order_paths(paths, (0, 0), time_budget_s=0.05)
+    check_same_paths(paths, out)
+    assert st["travel_after_mm"] <= st["travel_nn_mm"] <= st["travel_before_mm"]
+    assert st["travel_after_mm"] == pytest.approx(travel_mm(out, (0, 0)))
+    by_src = {p.source: p for p in paths}
+    for p in out:
+        orig = by_src[p.source].coords
+        if by_src[p.source].closed:
+            m = len(orig) - 1
+            np.testing.assert_array_equal(p.coords[0], p.coords[-1])
+            r = int(np.flatnonzero((orig[:m] == p.coords[0]).all(axis=1))[0])
+            np.testing.assert_array_equal(p.coords[:m], np.roll(orig[:m], -r, axis=0))
+        elif not np.array_equal(p.coords, orig):
+            np.testing.assert_array_equal(p.coords, orig[::-1])

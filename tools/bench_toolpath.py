@@ -1,15 +1,20 @@
 """Time the toolpath stages on a corpus layer and on a synthetic board of many traces.
 
     python tools/bench_toolpath.py [GERBER] [--traces 20000] [--pen 0.2]
+    python tools/bench_toolpath.py --order FILE... [--reps 5]
 
 Prints wall and CPU seconds per stage (CPU is the fairer figure on a shared machine), coverage
-and spill, and travel before/after ordering.
+and spill, and travel before/after ordering. ``--order`` times only the ordering, of the very
+paths ``pcbgantry plan`` orders for FILE (run once on a machine of 1000 mm travel, as
+bench_plan.py does) with the plan's 2-opt budget, split into its stages, with the entry-point
+neighbour query against scipy's cKDTree for comparison.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path as FsPath
 
@@ -71,13 +76,73 @@ def bench(layer: Layer, pen: float, tool: float) -> dict:
     return out
 
 
+def plan_orderings(files: list[str]) -> list[tuple]:
+    """(paths, start, keyword arguments) of every order_paths call ``pcbgantry plan`` makes."""
+    import pcbgantry.toolpath as tp
+    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.machine import default_machine, from_dict
+
+    m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}},
+                  base=default_machine())
+    calls, real = [], tp.order_paths
+
+    def spy(paths, start_xy=(0.0, 0.0), **kw):
+        calls.append((paths, start_xy, kw))
+        return real(paths, start_xy=start_xy, **kw)
+
+    tp.order_paths = spy  # build_moves imports it from the package when it runs
+    try:
+        run_plan(files, m, PlanOptions())
+    finally:
+        tp.order_paths = real
+    return calls
+
+
+def bench_order(files: list[str], reps: int) -> None:
+    from pcbgantry.toolpath import order as O
+    from pcbgantry.toolpath.knn import knn
+
+    for paths, start, kw in plan_orderings(files):
+        runs = []
+        for _ in range(reps):
+            (_, st), w, c = timed(order_paths, paths, start_xy=start, **kw)
+            runs.append((c, w, st))
+        c, w, st = min(runs, key=lambda r: r[0])
+        f = O._Flat(paths)
+        xy, owner, vert, first, last = O._entry_points(f)
+        kl = min(8 + -(-len(xy) // len(paths)), len(xy))
+        stages = {"flat": timed(O._Flat, paths)[2], "entry_points": timed(O._entry_points, f)[2]}
+        nb, _, stages["knn"] = timed(O._neighbour_lists, xy, owner, first, last)
+        _, _, stages["greedy"] = timed(O._nearest_neighbour, xy, owner, first, last, f.loop,
+                                       np.asarray(start, float), nb)
+        out = {"n_paths": len(paths), "n_entry_points": len(xy), "k": kl,
+               "order_cpu_s_min": round(c, 3), "order_wall_s_at_min": round(w, 3),
+               "order_cpu_s_all": [round(r[0], 3) for r in runs],
+               "stages_cpu_s": {k: round(v, 3) for k, v in stages.items()},
+               "load_avg_1min": round(os.getloadavg()[0], 2)}
+        out.update({k: st[k] for k in ("travel_before_mm", "travel_nn_mm", "travel_after_mm",
+                                       "two_opt_rounds", "two_opt_moves")})
+        from scipy.spatial import cKDTree  # for comparison only (after the timings above)
+
+        out["knn_cpu_s"] = round(min(timed(knn, xy, kl)[2] for _ in range(3)), 3)
+        out["ckdtree_cpu_s"] = round(min(timed(lambda: cKDTree(xy).query(xy, kl))[2]
+                                         for _ in range(3)), 3)
+        print(json.dumps(out, indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("gerber", nargs="?", default=str(CHIBI))
+    ap.add_argument("gerber", nargs="*", default=[str(CHIBI)])
     ap.add_argument("--traces", type=int, default=20000)
     ap.add_argument("--pen", type=float, default=0.2)
     ap.add_argument("--tool", type=float, default=0.2)
+    ap.add_argument("--order", action="store_true", help="time the ordering of the plan's paths only")
+    ap.add_argument("--reps", type=int, default=5)
     args = ap.parse_args()
+    if args.order:
+        bench_order(args.gerber, args.reps)
+        return
+    args.gerber = args.gerber[0]
     from pcbgantry.board.gerber import read_gerber
 
     layer, w, c = timed(read_gerber, args.gerber)

@@ -5,20 +5,26 @@ path's exit to the next one's entry (no return home). An open path may be entere
 (it is then reversed); a closed loop may be entered at any of its vertices (it is then rotated,
 and exits where it entered).
 
-Nearest neighbour queries a k-d tree (scipy cKDTree) of all entry points for the k nearest and
-takes the first still unvisited, widening k when all are taken and rebuilding the tree on the
-unvisited points when half of it is used: O(n log n) in practice. 2-opt then reverses stretches
-of the tour (each reversed path flips its direction) using neighbour lists, scoring all candidate
-moves at once with numpy and applying the best non-overlapping ones per round, until no move
-improves or the time budget is spent.
+Nearest neighbour (greedy): from where the tool is, always the nearest entry point of a path not
+yet visited; of equally near ones the lower point index (points are numbered path by path, in
+input order). One exact k-nearest query over all entry points (``knn.knn``: a numpy grid, no
+scipy) gives each point its list; a step scans the list of the point it left from for the first
+one still unvisited, and only when all are taken asks ``knn.NearestAlive`` (a grid of the
+unvisited points, scanned ring by ring): O(n) steps of a few Python operations. 2-opt then
+reverses stretches of the tour (each reversed path flips its direction) with candidate pairs
+from the same neighbour lists, scoring all candidate moves at once with numpy and applying the
+best non-overlapping ones per round, until no move improves or the time budget is spent.
 """
 
 from __future__ import annotations
 
 import time
-import numpy as np
-from scipy.spatial import cKDTree
+from array import array
+from bisect import bisect_right
 
+import numpy as np
+
+from .knn import NearestAlive, knn
 from .paths import Path
 
 
@@ -27,10 +33,20 @@ class _Flat:
     closed loop's distinct vertices (without a repeated closing one)."""
 
     def __init__(self, paths: list[Path]):
-        self.n = np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths))
+        cs = [p.coords for p in paths]
+        self.n = np.fromiter(map(len, cs), dtype=np.int64, count=len(cs))
         self.off = np.r_[0, np.cumsum(self.n)[:-1]].astype(np.int64)
-        self.xy = (np.concatenate([np.asarray(p.coords, dtype=float).reshape(-1, 2) for p in paths])
-                   if paths else np.zeros((0, 2)))
+        xy = None
+        try:  # the usual case, (n, 2) float arrays: one concatenation
+            xy = np.concatenate(cs) if cs else np.zeros((0, 2))
+        except (ValueError, TypeError):
+            pass
+        if xy is None or xy.shape != (int(self.n.sum()), 2):
+            cs = [np.asarray(c, dtype=float).reshape(-1, 2) for c in cs]
+            self.n = np.fromiter(map(len, cs), dtype=np.int64, count=len(cs))
+            self.off = np.r_[0, np.cumsum(self.n)[:-1]].astype(np.int64)
+            xy = np.concatenate(cs) if cs else np.zeros((0, 2))
+        self.xy = np.asarray(xy, dtype=float)
         self.loop = np.fromiter((p.closed for p in paths), dtype=bool, count=len(paths)) & (self.n > 2)
         self.entry = self.xy[self.off]
         self.exit = self.xy[self.off + self.n - 1]
@@ -69,7 +85,8 @@ def _entry_points(f: _Flat):
     if f.loop.any():
         li = np.flatnonzero(f.loop)
         m = f.m[li]
-        seg = np.hypot(*np.diff(f.xy, axis=0).T)
+        dx, dy = np.diff(f.xy[:, 0]), np.diff(f.xy[:, 1])
+        seg = np.sqrt(dx * dx + dy * dy)
         cs = np.r_[0.0, np.cumsum(seg)]
         perim = cs[f.off[li] + f.n[li] - 1] - cs[f.off[li]]
         s = np.clip(np.ceil(perim / LOOP_SAMPLE_MM - 1e-9).astype(np.int64), 1, LOOP_SAMPLES)
@@ -89,108 +106,140 @@ def _entry_points(f: _Flat):
     return f.xy[idx], owner, vert, first, first + counts
 
 
-def _with_coords(p: Path, coords: np.ndarray) -> Path:
-    """A copy of ``p`` (every field) with other coordinates; cheaper than dataclasses.replace."""
-    q = object.__new__(type(p))
-    q.__dict__.update(p.__dict__)
-    q.coords = coords
-    return q
+def _dist(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """Lengths of the vectors (dx, dy), in place in dx."""
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return np.sqrt(dx, out=dx)
 
 
-def _nearest_neighbour(xy, owner, first, last, is_loop, start, k_list: int = 8) -> np.ndarray:
+def _neighbour_lists(xy, owner, first, last, k_list: int = 8) -> np.ndarray:
+    """Each entry point's nearest entry points (itself first, ties by index), ``k_list`` plus
+    about as many as a path has on average (room for the path's own points)."""
+    n_pts, n_paths = len(xy), len(first)
+    kl = min(k_list + -(-n_pts // max(n_paths, 1)), n_pts)
+    return knn(xy, kl)[1]
+
+
+def _nearest_neighbour(xy, owner, first, last, is_loop, start, nb) -> np.ndarray:
     """Greedy tour: indices into ``xy`` of the entry point chosen for each path, in visiting order.
 
-    Where a path is left is itself one of the points, so each point's ``k_list`` nearest are
-    found once for all (one vectorised query) and a step scans that list; only when all of them
-    are taken does it query a tree of the unvisited points (rebuilt when half of it is taken).
+    Each step goes to the nearest entry point of a path not yet visited (ties: the lower point
+    index). Where a path is left is itself one of the points, so a step scans that point's list
+    of nearest points ``nb`` (from ``_neighbour_lists``); only when all of them are taken does
+    it ask a grid of the points not yet taken (``knn.NearestAlive``), exact too.
     """
     n_paths, n_pts = len(first), len(xy)
     per_path = int((last - first).max())
-    kl = min(k_list + per_path, n_pts)
-    nb = cKDTree(xy).query(xy, kl)[1].reshape(n_pts, kl)
-    nb[owner[nb] == owner[:, None]] = n_pts  # a path's own points never lead on: point at a dead slot
-    nbr = nb.tolist()
-    alive = bytearray(b"\x01") * n_pts + b"\x00"
-    owner_l, first_l, last_l = owner.tolist(), first.tolist(), last.tolist()
-    loop_l = is_loop.tolist()
-    ids = np.arange(n_pts)  # fallback tree index -> point index
-    tree = None
-    dead_in_tree = 0
-    chosen = [0] * n_paths
+    kl = nb.shape[1]
+    # row r of the lists is nbr[r * kl:(r + 1) * kl] (row -1, the start, is empty); a path's own
+    # points never lead on: they point at a dead slot. (array, not lists: no million Python ints
+    # to make, and a step makes only the few it looks at)
+    nbr = array("q", np.where(owner[nb] == owner[:, None], n_pts, nb).astype(np.int64).tobytes())
+    alive = bytearray(b"\x01") * n_pts + b"\x00"  # the extra slot stays dead
+    fallback = NearestAlive(xy, alive)  # it reads the same bytes, so it sees every update
+    # per point: the range of its path's points (all die together) and where the tool leaves
+    # the path when it enters there (an open path's other end; a loop, or a single point, itself)
+    cnt = last - first
+    lo_l = array("q", first[owner].astype(np.int64).tobytes())
+    hi_l = array("q", last[owner].astype(np.int64).tobytes())
+    opp = first[owner] + last[owner] - 1 - np.arange(n_pts)
+    leave = np.where(is_loop[owner] | (cnt[owner] == 1), np.arange(n_pts), opp)
+    leave_l = array("q", leave.astype(np.int64).tobytes())
+    zeros = [bytes(i) for i in range(per_path + 1)]
+    chosen = array("q", bytes(8 * n_paths))
+    left = n_pts  # points alive
     here = -1  # the point where the tool is (-1: the start)
     for step in range(n_paths):
-        hit = -1
-        if here >= 0:
-            for q in nbr[here]:
-                if alive[q]:
-                    hit = q
-                    break
-        if hit < 0:
-            if tree is None or dead_in_tree * 2 > len(ids):
-                ids = np.flatnonzero(np.frombuffer(bytes(alive[:n_pts]), dtype=np.uint8))
-                tree = cKDTree(xy[ids])
-                dead_in_tree = 0
-            cur = xy[here] if here >= 0 else start
-            k = 8
-            while hit < 0:
-                kk = min(k, len(ids))
-                idx = np.atleast_1d(tree.query(cur, kk)[1])
-                for t in idx.tolist():
-                    if t < len(ids) and alive[ids[t]]:
-                        hit = int(ids[t])
-                        break
-                if kk >= len(ids) and hit < 0:
-                    raise RuntimeError("nearest neighbour lost track of unvisited points")
-                k *= 4
-        p = owner_l[hit]
-        chosen[step] = hit
-        a, b = first_l[p], last_l[p]
-        alive[a:b] = bytes(b - a)
-        dead_in_tree += b - a
-        # an open path entered at one end leaves at the other; a loop or a hit where it entered
-        here = hit if (loop_l[p] or b - a == 1) else a + b - 1 - hit
-    return np.array(chosen, dtype=np.int64)
+        o = here * kl
+        for q in nbr[o:o + kl]:
+            if alive[q]:
+                break
+        else:
+            q = fallback.nearest(xy[here] if here >= 0 else start, left)
+            if q < 0:
+                raise RuntimeError("nearest neighbour lost track of unvisited points")
+        chosen[step] = q
+        a = lo_l[q]
+        b = hi_l[q]
+        alive[a:b] = zeros[b - a]
+        left -= b - a
+        here = leave_l[q]
+    return np.frombuffer(chosen, dtype=np.int64).copy()
 
 
-def _two_opt(A, B, order, flip, neighbours, deadline, max_rounds):
+def _end_neighbours(nb_pts, a_pt, b_pt, n_pts, ends, k):
+    """2-opt candidate lists, mostly from the greedy pass's neighbour lists (``nb_pts``: the
+    nearest entry points of each entry point): for end 2k (A, the entry of the path at initial
+    position k + 1, entry point ``a_pt[k]``, coordinates ``ends[2k]``) and 2k+1 (B, its exit,
+    ``b_pt[k]``), the ends among the entry points near it (a loop's or a single point's A and B
+    are the same point and both come). Where that leaves fewer than ``k`` (entry points that are
+    no ends, e.g. the other vertices of a large loop, took the room) the row is the ``k`` nearest
+    ends instead, found afresh. Returns (2n, W) end ids, 2n where there is none."""
+    n = len(a_pt)
+    sentinel = 2 * n
+    end_a = np.full(n_pts + 1, sentinel, dtype=np.int64)
+    end_b = np.full(n_pts + 1, sentinel, dtype=np.int64)
+    end_a[a_pt] = 2 * np.arange(n)
+    end_b[b_pt] = 2 * np.arange(n) + 1
+    pt = np.empty(2 * n, dtype=np.int64)
+    pt[0::2], pt[1::2] = a_pt, b_pt
+    near = nb_pts[pt]
+    ea, eb = end_a[near], end_b[near]
+    is_a = ea < sentinel
+    nb = np.where(is_a, ea, eb)
+    second = np.where(is_a, eb, sentinel)  # the B of an entry point that is also an A
+    if (second < sentinel).any():
+        nb = np.concatenate([nb, second], axis=1)
+    k = min(k, 2 * n)
+    if nb.shape[1] < k:
+        nb = np.concatenate([nb, np.full((2 * n, k - nb.shape[1]), sentinel)], axis=1)
+    rows = np.flatnonzero(np.count_nonzero(nb < sentinel, axis=1) < k)
+    if len(rows):
+        nb[rows] = sentinel
+        nb[rows, :k] = knn(ends, k, ends[rows], exact=False)[1]
+    return nb
+
+
+def _two_opt(A, B, order, flip, nb, nb0, deadline, max_rounds):
     """2-opt over positions 1..n (position 0 is the start, fixed). A/B: entry/exit per position.
 
     Move (i, j), i < j: reverse positions i+1..j; the edges B_i->A_{i+1} and B_j->A_{j+1} become
-    B_i->B_j and A_{i+1}->A_{j+1} (no edge after the last position). Candidates come from one
-    neighbour query over all path ends (and the start), made once: a round keeps the pairs whose
-    ends are, in the current directions, both exits (B-B) or both entries (A-A).
-    Returns rounds and moves applied.
+    B_i->B_j and A_{i+1}->A_{j+1} (no edge after the last position). Candidates come from
+    neighbour lists of the path ends, made once: ``nb`` (2n, W) holds, for end 2k (the A end of
+    the path at initial position k + 1) and 2k+1 (its B end), ends near it (2n: none); ``nb0``
+    the ends near the start. A round keeps the pairs whose ends are, in the current directions,
+    both exits (B-B) or both entries (A-A). Returns rounds and moves applied.
     """
     n = len(A) - 1
     rounds = moves = 0
     if n < 2:
         return rounds, moves
-    # ends of path at position 1..n: point 2*k is A, 2*k+1 is B, k = index of the path (pid)
+    kq = nb.shape[1]
     pid = np.arange(n)  # path ids are the initial positions - 1
-    ends = np.empty((2 * n, 2))
-    ends[0::2], ends[1::2] = A[1:], B[1:]
-    kq = min(neighbours + 1, 2 * n)
-    tree = cKDTree(ends)
-    nb = tree.query(ends, kq)[1].reshape(2 * n, kq)
-    nb0 = np.atleast_1d(tree.query(A[0], min(neighbours, 2 * n))[1])  # the start's neighbours
+    q, e = nb // 2, nb % 2  # path id (n: none) and end (0 = A, 1 = B) of each neighbour
     path_at = np.r_[-1, pid]  # position -> path id
     rev = np.zeros(n, dtype=bool)  # path id -> currently reversed against its initial direction
     while rounds < max_rounds and (rounds == 0 or time.process_time() < deadline):
         rounds += 1
-        pos = np.empty(n, dtype=np.int64)
+        pos = np.empty(n + 1, dtype=np.int64)
         pos[path_at[1:]] = np.arange(1, n + 1)
-        ex_end = (~rev).astype(np.int64)  # index (0 = A, 1 = B) of each path's current exit end
+        pos[n] = 0
+        # index (0 = A, 1 = B) of each path's current exit end; 2 for "no path": never matches
+        ex_end = np.r_[(~rev).astype(np.int64), 2]
         rows_b = 2 * path_at[1:] + ex_end[path_at[1:]]
         rows_a = 2 * path_at[1:] + 1 - ex_end[path_at[1:]]
-        q, e = nb // 2, nb % 2
         # B-B: exit of position i near exit of position j
-        m = e[rows_b] == ex_end[q[rows_b]]
+        qb = q[rows_b]
+        m = e[rows_b] == ex_end[qb]
         ib = np.repeat(np.arange(1, n + 1), kq)[m.ravel()]
-        jb = pos[q[rows_b][m]]
+        jb = pos[qb[m]]
         # A-A: entry of position i+1 near entry of position j+1
-        m = e[rows_a] == 1 - ex_end[q[rows_a]]
+        qa = q[rows_a]
+        m = e[rows_a] == 1 - ex_end[qa]
         ia = np.repeat(np.arange(0, n), kq)[m.ravel()]
-        ja = pos[q[rows_a][m]] - 1
+        ja = pos[qa[m]] - 1
         # the start's exit near exits; and reversing the whole tail from any position
         m0 = (nb0 % 2) == ex_end[nb0 // 2]
         j0 = pos[nb0[m0] // 2]
@@ -199,24 +248,29 @@ def _two_opt(A, B, order, flip, neighbours, deadline, max_rounds):
         i, j = np.minimum(c0, c1), np.maximum(c0, c1)
         keep = j > i
         i, j = i[keep], j[keep]
-        old = np.hypot(*(B[i] - A[i + 1]).T)
-        new = np.hypot(*(B[i] - B[j]).T)
-        inner = j < n
+        ax, ay, bx, by = A[:, 0], A[:, 1], B[:, 0], B[:, 1]
+        i1 = i + 1
         jn = np.minimum(j + 1, n)
-        old = old + np.where(inner, np.hypot(*(B[j] - A[jn]).T), 0.0)
-        new = new + np.where(inner, np.hypot(*(A[i + 1] - A[jn]).T), 0.0)
+        inner = j < n
+        old = _dist(bx[i] - ax[i1], by[i] - ay[i1])
+        old += np.where(inner, _dist(bx[j] - ax[jn], by[j] - ay[jn]), 0.0)
+        new = _dist(bx[i] - bx[j], by[i] - by[j])
+        new += np.where(inner, _dist(ax[i1] - ax[jn], ay[i1] - ay[jn]), 0.0)
         gain = old - new
         good = np.flatnonzero(gain > 1e-9)
         if len(good) == 0:
             break
         good = good[np.argsort(-gain[good], kind="stable")]
-        touched = np.zeros(n + 2, dtype=bool)
+        # best first, skipping moves whose positions a..b+1 meet those of one already taken:
+        # the taken ranges are disjoint, kept sorted by start (lo) with their ends (hi)
+        lo, hi = [], []
         applied = 0
-        for g in good.tolist():
-            a, b = int(i[g]), int(j[g])
-            if touched[a:b + 2].any():
+        for a, b in zip(i[good].tolist(), j[good].tolist()):
+            t = bisect_right(lo, b + 1)
+            if t and hi[t - 1] >= a:
                 continue
-            touched[a:b + 2] = True
+            lo.insert(t, a)
+            hi.insert(t, b + 1)
             s = slice(a + 1, b + 1)
             A[s], B[s] = B[s][::-1].copy(), A[s][::-1].copy()
             order[s] = order[s][::-1].copy()
@@ -247,7 +301,8 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
     stats = {"n_paths": n, "travel_before_mm": before}
     loop = f.loop
     xy, owner, vert, first, last = _entry_points(f)
-    chosen = _nearest_neighbour(xy, owner, first, last, loop, start)
+    nb_pts = _neighbour_lists(xy, owner, first, last, k_list=neighbours)
+    chosen = _nearest_neighbour(xy, owner, first, last, loop, start, nb_pts)
     order = owner[chosen]
     # entry vertex per path; open paths: vertex -1 means entered at the far end
     v = vert[chosen]
@@ -263,7 +318,13 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
     ordx = np.r_[-1, order]
     flipx = np.r_[False, flip]
     deadline = cpu0 + time_budget_s  # CPU seconds, so a busy machine does not cut 2-opt short
-    rounds, moves = _two_opt(A, B, ordx, flipx, neighbours, deadline, max_rounds)
+    b_pt = np.where(~loop[order] & (last[order] - first[order] == 2),
+                    np.where(flip, first[order], last[order] - 1), chosen)
+    ends = np.empty((2 * n, 2))
+    ends[0::2], ends[1::2] = entry, exit_
+    nb = _end_neighbours(nb_pts, chosen, b_pt, len(xy), ends, neighbours + 1)
+    nb0 = knn(ends, min(neighbours, 2 * n), start)[1][0]  # the start's neighbours
+    rounds, moves = _two_opt(A, B, ordx, flipx, nb, nb0, deadline, max_rounds)
     # 2-opt moved loops' neighbours: re-pick each loop's entry vertex among all its vertices (odd
     # then even positions, so a loop's neighbours are fixed while it moves)
     rot_of = np.zeros(n, dtype=np.int64)
@@ -276,39 +337,53 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
         ps = ordx[sel]
         cnt = f.m[ps]
         base = np.r_[0, np.cumsum(cnt)[:-1]]
-        grp = np.repeat(np.arange(len(sel)), cnt)
-        k = np.arange(len(grp)) - base[grp]
-        pts = f.xy[f.off[ps][grp] + k]
-        prev = B[sel - 1][grp]
-        nxt_ok = (sel + 1 <= n)[grp]
-        nxt = A[np.minimum(sel + 1, n)][grp]
-        cost = np.hypot(*(pts - prev).T) + np.where(nxt_ok, np.hypot(*(pts - nxt).T), 0.0)
+        gi = np.arange(int(cnt.sum())) + np.repeat(f.off[ps] - base, cnt)  # the loops' vertices
+        px, py = f.xy[gi, 0], f.xy[gi, 1]
+        cost = _dist(px - np.repeat(B[sel - 1, 0], cnt), py - np.repeat(B[sel - 1, 1], cnt))
+        nxt = np.minimum(sel + 1, n)
+        to_next = _dist(px - np.repeat(A[nxt, 0], cnt), py - np.repeat(A[nxt, 1], cnt))
+        cost += np.where(np.repeat(sel + 1 <= n, cnt), to_next, 0.0)
         # the cheapest vertex of each loop (the first of equals)
-        hit = np.flatnonzero(cost == np.minimum.reduceat(cost, base)[grp])
+        grp = np.repeat(np.arange(len(sel)), cnt)
+        hit = np.flatnonzero(cost == np.repeat(np.minimum.reduceat(cost, base), cnt))
         firsts = hit[np.r_[True, grp[hit][1:] != grp[hit][:-1]]]
-        A[sel] = B[sel] = pts[firsts]
+        A[sel, 0] = B[sel, 0] = px[firsts]
+        A[sel, 1] = B[sel, 1] = py[firsts]
         rot_of[ps] = firsts - base
     after = float(np.hypot(*(A[1:] - B[:-1]).T).sum())
     if after > before:  # the input order was better: keep it
         out, after = list(paths), before
     else:
-        # every output path's coordinates as indices into the flat array, gathered at once
         ps = ordx[1:]
         fl = flipx[1:]
         lp = loop[ps]
-        ln = np.where(lp, f.m[ps] + 1, f.n[ps])  # a loop gets its closing vertex back
-        base = np.r_[0, np.cumsum(ln)[:-1]]
-        grp = np.repeat(np.arange(n), ln)
-        k = np.arange(len(grp)) - base[grp]
-        pg = ps[grp]
-        idx = np.where(lp[grp], (k + rot_of[pg]) % np.maximum(f.m[pg], 1),
-                       np.where(fl[grp], f.n[pg] - 1 - k, k)) + f.off[pg]
-        big = f.xy[idx]
-        ends = np.cumsum(ln).tolist()
-        coords = [big[a:b] for a, b in zip([0] + ends[:-1], ends)]
-        out = []
-        for p, c, changed in zip(ps.tolist(), coords, (lp | fl).tolist()):
-            out.append(_with_coords(paths[p], c) if changed else paths[p])
+        # a path keeps its own object when its coordinates come out as they went in (not reversed;
+        # a loop not rotated and with its closing vertex); the others get new coordinates, as
+        # indices into the flat array, gathered at once
+        same = np.where(lp, (rot_of[ps] == 0) & (f.n[ps] == f.m[ps] + 1), ~fl)
+        out = [paths[p] for p in ps.tolist()]
+        ch = np.flatnonzero(~same)
+        if len(ch):
+            pc, lc = ps[ch], lp[ch]
+            mc = f.m[pc]
+            ln = np.where(lc, mc + 1, f.n[pc])  # a loop gets its closing vertex back
+            base = np.r_[0, np.cumsum(ln)[:-1]]
+            k = np.arange(int(ln.sum())) - np.repeat(base, ln)  # rank of the vertex written
+            # vertex index = first + step * k: a reversed path from its last vertex back, a
+            # loop from its entry vertex on, wrapping past its last distinct one
+            first_v = f.off[pc] + np.where(lc, rot_of[pc], f.n[pc] - 1)
+            idx = np.repeat(first_v, ln) + np.where(np.repeat(lc, ln), k, -k)
+            wrap = np.repeat(np.where(lc, f.off[pc] + mc, np.iinfo(np.int64).max), ln)
+            idx -= np.where(idx >= wrap, np.repeat(mc, ln), 0)
+            big = f.xy[idx]
+            stops = np.cumsum(ln).tolist()
+            new = object.__new__
+            for t, a, b in zip(ch.tolist(), [0] + stops[:-1], stops):
+                p = out[t]  # a copy (every field), new coordinates: cheaper than dataclasses.replace
+                d = p.__dict__.copy()
+                d["coords"] = big[a:b]
+                q = out[t] = new(type(p))
+                q.__dict__ = d
     stats.update(
         travel_nn_mm=nn_travel,
         travel_after_mm=after,
