@@ -23,7 +23,9 @@ from .progress import Progress, null_progress
 
 PLAN_FORMAT = "pcbgantry-plan/1"
 MODES = ("print", "isolate")
-ORDER_BUDGET_S = 0.1
+# 2-opt rounds are bounded by work, not time, so a plan does not depend on the machine's speed:
+# at most this many path-rounds (a round costs about the same per path), at least one round.
+ORDER_PATH_ROUNDS = 40_000
 # Work for the figures worker is pickled to it; above these sizes a child forked at that moment
 # (sharing the data copy-on-write) is cheaper.
 WORKER_MAX_POINTS = 2_000_000  # path vertices, for the coverage estimate
@@ -186,8 +188,10 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         t1 = time.perf_counter()
         placed = [replace(p, coords=pl.apply(p.coords)) for p in tp.paths]
         progress.stage(f"ordering {len(placed)} paths")
-        # 2-opt is bounded in CPU time: most of its gain comes in the first rounds.
-        ordered, travel = order_paths(placed, start_xy=pos, time_budget_s=ORDER_BUDGET_S)
+        # most of 2-opt's gain comes in its first rounds (chibi: 1 round 2418 mm, 10 rounds
+        # 2336 mm, converged after 37 rounds 2213 mm, at 0.14, 0.18 and 0.34 s)
+        rounds = max(1, ORDER_PATH_ROUNDS // max(len(placed), 1))
+        ordered, travel = order_paths(placed, start_xy=pos, time_budget_s=float("inf"), max_rounds=rounds)
         t2 = time.perf_counter()
         mv = paths_to_moves(ordered, machine, Placement(), start_xy=pos)
         t3 = time.perf_counter()

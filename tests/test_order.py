@@ -179,3 +179,22 @@ def test_loops_rotated_and_paths_reversed_correctly_on_a_large_board():
             np.testing.assert_array_equal(p.coords[:m], np.roll(orig[:m], -r, axis=0))
         elif not np.array_equal(p.coords, orig):
             np.testing.assert_array_equal(p.coords, orig[::-1])
+
+
+def test_plan_does_not_depend_on_the_machines_speed(monkeypatch):
+    """2-opt in a plan is bounded by work, not time: a slow clock gives the same moves."""
+    from pathlib import Path as FsPath
+
+    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.machine import default_machine
+    import pcbgantry.toolpath.order as order_mod
+
+    sample = FsPath(__file__).resolve().parents[1] / "samples" / "blinky" / "blinky-F_Cu.gbr"
+    opts = PlanOptions(coverage="off")
+    fast = run_plan([str(sample)], default_machine(), opts)
+    clock = iter(range(0, 10**9, 1000))
+    monkeypatch.setattr(order_mod.time, "process_time", lambda: float(next(clock)))
+    slow = run_plan([str(sample)], default_machine(), opts)
+    assert fast.layers[0].travel["two_opt_rounds"] >= 2
+    assert slow.layers[0].travel["two_opt_rounds"] == fast.layers[0].travel["two_opt_rounds"]
+    assert np.array_equal(fast.moves.start, slow.moves.start) and np.array_equal(fast.moves.end, slow.moves.end)
