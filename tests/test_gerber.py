@@ -513,4 +513,310 @@ def test_chibi_front_copper_reads_fast():
     layer = read_gerber(str(p))
     dt = time.process_time() - t
     assert layer.n_draws + layer.n_flashes + layer.n_regions == 7373
-    assert dt < 1.5  # about 0.6 s
+    assert dt < 1.5  # about 0.3 s (0.4-0.5 s before the fast statement path)
+
+
+# ------------------------------------------------------------- fast path, split union (issue 2)
+
+from pcbgantry.board import gerber as gmod  # noqa: E402
+
+
+def _features(path: str, fast: bool):
+    """(_Features, units) of gerbonara's read of ``path``; (None, message) where it raised."""
+    f = gmod._Features(path, 0.002)
+    try:
+        units = gmod._read_gerbonara(path, gmod._read_text(path), f, fast=fast)
+    except InputError as e:
+        return None, f"InputError: {e}"
+    return f, units
+
+
+def assert_same_features(path: str) -> None:
+    """The fast path and gerbonara's own statement code (fast=False) found the same objects:
+    counts, coordinates to the bit (sign of zero too), apertures, polarity runs, source lines."""
+    (a, ua), (b, ub) = _features(path, True), _features(path, False)
+    assert ua == ub  # units, or the same error message
+    if a is None:
+        return
+    pa, pb = a.draw_points(), b.draw_points()
+    assert pa.shape == pb.shape and np.array_equal(pa, pb) and np.array_equal(np.signbit(pa), np.signbit(pb))
+    for k in ("draw_n", "draw_ap", "draw_run", "draw_line", "flash_xy", "flash_ap", "flash_run",
+              "flash_line", "region_run", "region_line", "run_dark", "counts", "n_points",
+              "capped_arcs", "warnings"):
+        assert getattr(a, k) == getattr(b, k), k
+    assert np.array_equal(np.signbit(a.flash_points()), np.signbit(b.flash_points()))
+    assert len(a.region_rings) == len(b.region_rings)
+    for r, s in zip(a.region_rings, b.region_rings):
+        assert r.shape == s.shape and np.array_equal(r, s)
+    assert len(a.apertures) == len(b.apertures)
+    for x, y in zip(a.apertures, b.apertures):
+        assert (x.width, x.round) == (y.width, y.round) and shapely.equals_exact(x.shape, y.shape, 0)
+        assert (x.hull is None) == (y.hull is None) and (x.hull is None or np.array_equal(x.hull, y.hull))
+
+
+@pytest.mark.parametrize("rel", CORPUS_GERBERS)
+def test_fast_path_matches_gerbonara_on_corpus(rel):
+    assert_same_features(str(corpus_file(rel)))
+
+
+def test_fast_path_matches_gerbonara_on_pygerber_examples():
+    for p in _pygerber_examples():
+        assert_same_features(str(p))
+
+
+def test_fast_path_reads_most_statements(monkeypatch):
+    """The fast path must not silently hand everything back to gerbonara."""
+    cls = gmod._gerbonara_parser_class()
+    taken = []
+    orig = cls._fast_coord
+    monkeypatch.setattr(cls, "_fast_coord", lambda self, *a: taken.append(orig(self, *a)) or taken[-1])
+    layer = read_gerber(str(corpus_file("kicad-older/chibi_2024-F.Cu.gbr")))
+    assert layer.n_draws + layer.n_flashes + layer.n_regions == 7373
+    assert sum(taken) >= 14000
+
+
+FAST_SNIPPETS = {  # name: body, or (body, header)
+    "modal coordinates omitted": (
+        "%ADD10C,0.2*%\nD10*\nG01*\nX0Y0D02*\nX1000000D01*\nY1000000D01*\nD01*\nX0D1*\nD2*\n"
+        "Y3000000D3*\nD03*\nX-0Y-0D02*\nX2000000D01*\nX+2500000Y+1000000D01*\n"),
+    "first coordinate omits Y, D01 without D code": (
+        "%ADD10C,0.2*%\nD10*\nX1000000D02*\nX2000000Y1000000D01*\nX3000000Y2000000*\n"),
+    "incremental notation (gerbonara reads it as absolute)": (
+        "%ADD10C,0.2*%\nD10*\nX1000000Y1000000D02*\nX1000000Y0D01*\n", "%FSLIX46Y46*%\n%MOMM*%\n"),
+    "trailing zeros": ("%ADD10C,0.2*%\nD10*\nX01Y02D02*\nX015Y025D01*\nX3D03*\n", "%FSTAX24Y24*%\n%MOIN*%\n"),
+    "inch, 2.5 format": ("%ADD10C,0.01*%\nD10*\nX100000Y0D02*\nX200000Y50000D01*\nX0Y0D03*\n",
+                         "%FSLAX25Y25*%\n%MOIN*%\n"),
+    "G75 arcs, full circle, combined blocks": (
+        f"%ADD10C,0.2*%\nD10*\nG75*\nX{c(3)}Y0D02*\nG03X0Y{c(3)}I-{c(3)}J0D01*\n"
+        f"G02*\nX{c(3)}Y0I0J-{c(3)}D01*\nX{c(3)}Y0I-{c(1)}J0D01*\nG01X{c(5)}Y0D01*\n"
+        f"G75G03X{c(6)}Y{c(1)}I0J{c(1)}D01*\nG3X{c(7)}Y{c(2)}I{c(1)}J0D01*\nG1X{c(8)}Y{c(2)}D01*\n"
+        f"G02X-0Y{c(2)}I-0J-{c(1)}D01*\nX0Y-{c(1)}I0J-{c(1)}D01*\n"),
+    "G74 single-quadrant arcs": (
+        f"%ADD10C,0.2*%\nD10*\nG74*\nX0Y{c(3)}D02*\nG02*\nX{c(3)}Y0I0J{c(3)}D01*\n"
+        f"G03X{c(6)}Y{c(3)}I{c(3)}J0D01*\nX{c(6)}Y{c(3)}I{c(3)}J0D01*\nG01*\nX0Y0D01*\n"),
+    "arcs without G75, arc missing J, linear D01 in arc mode": (
+        f"%ADD10C,0.2*%\nD10*\nX{c(2)}Y0D02*\nG03*\nX0Y{c(2)}I-{c(2)}J0D01*\nX-{c(2)}Y0I-{c(2)}D01*\n"
+        f"X0Y-{c(2)}D01*\nG75*\nX{c(2)}Y0I0J{c(2)}D01*\n"),
+    "polarity changes": (
+        "%ADD10R,10X10*%\n%ADD11C,1*%\nD10*\nX0Y0D03*\n%LPC*%\nD11*\nX0Y0D03*\nX-3000000Y0D02*\n"
+        "X3000000Y0D01*\n%LPD*%\nX0Y1000000D03*\n%LPC*%\nG36*\nX0Y0D02*\nX1000000Y0D01*\n"
+        "X1000000Y1000000D01*\nG37*\n%LPD*%\nX4000000Y4000000D03*\n"),
+    "regions: contours, arcs, unclosed": (
+        f"G01*\nG36*\nX0Y0D02*\nX{c(2)}Y0D01*\nX{c(2)}Y{c(2)}D01*\nX0Y{c(2)}D01*\nX0Y0D01*\n"
+        f"X{c(5)}Y0D02*\nX{c(7)}Y0D01*\nX{c(7)}Y{c(2)}D01*\nX{c(5)}Y0D01*\nG37*\n"
+        f"G75*\nG36*\nX-{c(2)}Y0D02*\nG01X{c(2)}Y0D01*\nG03X-{c(2)}Y0I-{c(2)}J0D01*\nG37*\n"
+        f"G36*\nX0Y{c(5)}D02*\nG01*\nX{c(1)}Y{c(5)}D01*\nX{c(1)}Y{c(6)}D01*\nG37*\nG36*\nG37*\n"
+        f"%ADD10C,0.1*%\nD10*\nX0Y0D02*\nX{c(1)}Y{c(1)}D01*\n"),
+    "step and repeat": (
+        f"%ADD10C,1*%\n%ADD11R,1X2*%\nD10*\nX{c(9)}Y{c(9)}D02*\n%SRX3Y2I5.0J4.0*%\nX0Y0D03*\n"
+        f"G36*\nX{c(1)}Y{c(1)}D02*\nG01*\nX{c(2)}Y{c(1)}D01*\nX{c(2)}Y{c(2)}D01*\nG37*\n"
+        f"D11*\nX{c(1)}Y0D02*\nX{c(3)}Y0D01*\n%SR*%\nX{c(20)}Y0D03*\n%SRX1Y1I0J0*%\nX{c(21)}Y0D03*\n%SR*%\n"),
+    "aperture kinds and a zero-size aperture": (
+        "%AMBOX*21,1,2,1,0,0,30*1,0,0.5,0,0*%\n%ADD10BOX*%\n%ADD11O,1X2*%\n%ADD12P,2X6X15*%\n"
+        "%ADD13C,0*%\n%ADD14R,0.4X1.0*%\nD10*\nX0Y0D03*\nD11*\nX1000000Y0D03*\n"
+        "D12*\nX3000000Y0D03*\nD13*\nX0Y0D01*\nX1000000Y0D01*\nD14*\nX4000000Y0D02*\nX5000000Y1000000D01*\n"),
+    "obround draw (gerbonara 1.5 refuses it)": "%ADD11O,1X2*%\nD11*\nX0Y0D02*\nX2000000Y0D01*\n",
+    "image transforms": (
+        "%OFA1.0B2.0*%\n%ADD10C,0.2*%\nD10*\nX0Y0D02*\nX1000000Y0D01*\nX2000000Y0D03*\n"),
+    "image rotation and mirror": (
+        "%IR90*%\n%MIA1B0*%\n%ADD10C,0.2*%\nD10*\nX1000000Y0D02*\nX2000000Y1000000D01*\nX0Y0D03*\n"),
+    "layer transforms LM/LR/LS": (
+        "%ADD10R,1X2*%\n%LR30*%\nD10*\nX0Y0D03*\n%LMX*%\nX2000000Y0D03*\n%LS0.5*%\nX4000000Y0D03*\n"),
+    "spaces, several statements a line, CRLF": (
+        "%ADD10C,0.2*%\r\nD10*\r\nX0Y0D02*X1000000Y0D01*X1000000 Y1000000D01*\r\n\r\n"
+        "X2000000Y2000000 D01*\r\nX3000000\nY3000000D01*\r\n"),
+    "allegro-style combined extended block": (
+        "%ADD10C,0.2*%\nD10*\nX0Y0D02*\nX1000000Y0D01*\n", "%FSLAX46Y46*MOMM*%\n"),
+    "coordinates before the unit": ("X0Y0D02*\n%MOMM*%\n%ADD10C,0.2*%\nD10*\nX1000000Y0D01*\n", "%FSLAX46Y46*%\n"),
+    "coordinate beyond any board": (
+        "%ADD10C,0.2*%\nD10*\nX0Y0D02*\nX999999999999999Y0D01*\nX0Y0D03*\n", "%FSLAX66Y66*%\n%MOMM*%\n"),
+    "arc centre beyond any board": (
+        "%ADD10C,0.2*%\nD10*\nG75*\nX0Y0D02*\nG03*\nX1000000Y0I500000000000000J0D01*\n",
+        "%FSLAX66Y66*%\n%MOMM*%\n"),
+    "undefined aperture": ("%ADD10C,0.2*%\nD10*\nX0Y0D03*\nD99*\nX1Y1D03*\n"),
+    "draw before any aperture": ("X0Y0D02*\nX1000000Y0D01*\n"),
+    "flash in a region": ("%ADD10C,0.2*%\nD10*\nG36*\nX0Y0D02*\nX1000000Y0D03*\nG37*\n"),
+    "linear draw with I/J": ("%ADD10C,0.2*%\nD10*\nG01*\nX0Y0D02*\nX1000000Y0I5J5D01*\n"),
+    "many digits": ("%ADD10C,0.2*%\nD10*\nX0Y0D02*\nX00000000000000000001000000Y0D01*\n"),
+}
+
+
+@pytest.mark.parametrize("name", list(FAST_SNIPPETS))
+def test_fast_path_matches_gerbonara_on_snippets(tmp_path, name):
+    entry = FAST_SNIPPETS[name]
+    body, header = (entry, HEADER_MM) if isinstance(entry, str) else entry
+    assert_same_features(write(tmp_path, body, header=header))
+
+
+def test_fast_path_error_comes_after_the_parse_as_before(tmp_path):
+    # a coordinate beyond any board in line 6, a bad statement in line 8: the bad statement
+    # is reported (the parse comes first), and a file cut short says so
+    body = "%ADD10C,0.2*%\nD10*\nX0Y0D02*\nX999999999999999Y0D01*\nD10*\nD99*\n"
+    p = write(tmp_path, body, header="%FSLAX66Y66*%\n%MOMM*%\n")
+    with pytest.raises(InputError, match="aperture") as e:
+        read_gerber(p)
+    assert e.value.line == 8
+    p = write(tmp_path, body[:-5], header="%FSLAX66Y66*%\n%MOMM*%\n", end="", name="cut.gbr")
+    with pytest.raises(InputError, match="truncated"):
+        read_gerber(p)
+    p = write(tmp_path, body[:-5], header="%FSLAX66Y66*%\n%MOMM*%\n", name="far.gbr")
+    with pytest.raises(InputError, match="beyond any board") as e:
+        read_gerber(p)
+    assert e.value.line == 6
+
+
+def test_components_match_a_search():
+    rng = np.random.default_rng(3)
+    for n, m in [(1, 0), (5, 0), (50, 30), (400, 380), (2000, 2500)]:
+        a, b = rng.integers(0, n, m), rng.integers(0, n, m)
+        lab = gmod._components(n, a, b)
+        # reference: depth-first search over the same edges
+        adj = [[] for _ in range(n)]
+        for x, y in zip(a, b):
+            adj[x].append(y)
+            adj[y].append(x)
+        ref, k = np.full(n, -1), 0
+        for s in range(n):
+            if ref[s] < 0:
+                stack, ref[s] = [s], k
+                while stack:
+                    for v in adj[stack.pop()]:
+                        if ref[v] < 0:
+                            ref[v] = k
+                            stack.append(v)
+                k += 1
+        np.testing.assert_array_equal(lab, ref)  # numbered by each component's first node too
+
+
+def _grid_board(tmp_path, n: int, pour: bool = False) -> str:
+    """n short traces with a pad at each end on a grid (bench_plan's synthetic board), and
+    optionally a pour under all of them."""
+    rng = np.random.default_rng(7)
+    cols = int(np.ceil(np.sqrt(n)))
+    out = ["%ADD10C,0.25*%", "%ADD11C,0.8*%", "G01*"]
+    if pour:
+        w = c(2 * cols + 2)
+        out += ["G36*", f"X{c(-1)}Y{c(-1)}D02*", f"X{w}Y{c(-1)}D01*", f"X{w}Y{w}D01*", f"X{c(-1)}Y{w}D01*",
+                f"X{c(-1)}Y{c(-1)}D01*", "G37*", "%LPC*%", "D11*", f"X{c(cols)}Y{c(cols)}D03*", "%LPD*%"]
+    out.append("D10*")
+    pads = []
+    for k in range(n):
+        x0, y0 = (k % cols) * 2.0, (k // cols) * 2.0
+        dx, dy = rng.uniform(0.4, 1.4), rng.uniform(-0.6, 0.6)
+        out += [f"X{c(x0)}Y{c(y0)}D02*", f"X{c(x0 + dx / 2)}Y{c(y0 + dy)}D01*", f"X{c(x0 + dx)}Y{c(y0 + dy)}D01*"]
+        pads += [(x0, y0), (x0 + dx, y0 + dy)]
+    out.append("D11*")
+    out += [f"X{c(x)}Y{c(y)}D03*" for x, y in pads]
+    return write(tmp_path, "\n".join(out) + "\n", name=f"grid{n}{pour}.gbr")
+
+
+@pytest.mark.parametrize("pour", [False, True])
+def test_split_union_gives_the_same_polygons(tmp_path, monkeypatch, pour):
+    """A big run is unioned in two halves on two threads: the same polygons, to the bit, as one
+    union of everything (their order in the multipolygon may differ)."""
+    p = _grid_board(tmp_path, 1500, pour)  # 1500 strokes and 3000 pads in one run
+    split = read_gerber(p)
+    again = read_gerber(p)  # the same order every time (threads only compute, in fixed halves)
+    assert shapely.equals_exact(split.dark, again.dark, 0) and shapely.equals_exact(split.pads, again.pads, 0)
+    monkeypatch.setattr(gmod, "SPLIT_UNION_MIN", 10**9)
+    one = read_gerber(p)
+    for a, b in ((split.dark, one.dark), (split.pads, one.pads)):
+        assert a.is_valid and a.area == pytest.approx(b.area, rel=1e-12)
+        assert a.symmetric_difference(b).area <= 1e-12 * b.area
+        key = lambda g: shapely.to_wkb(g)
+        assert sorted(map(key, shapely.get_parts(a))) == sorted(map(key, shapely.get_parts(b)))
+    assert len(shapely.get_parts(split.dark)) > (0 if pour else 1000)  # the pour joins them all
+
+
+def test_split_union_halves_are_apart():
+    rng = np.random.default_rng(1)
+    discs = shapely.buffer(shapely.points(rng.uniform(0, 100, (3000, 2))), 0.6)
+    first = gmod._halves(discs)
+    assert first is not None and 0.4 < first.mean() < 0.6
+    # no box on one side meets a box on the other
+    tree = shapely.STRtree(discs[first])
+    assert tree.query(discs[~first]).size == 0
+    # a pour whose box covers everything: no even split
+    pour = shapely.box(-1, -1, 101, 101).difference(shapely.box(40, 40, 60, 60))
+    assert gmod._halves(np.concatenate([discs, [pour]])) is None
+
+
+def test_straight_region_ring_is_the_segment_path():
+    """A region of straight edges becomes its outline array at once; it must be the ring the
+    edge-by-edge path (Region.iter_segments into region()) makes."""
+    from gerbonara import graphic_objects as go
+    from gerbonara.utils import MM, Inch
+
+    cases = [
+        ([(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (0.0, 0.0)], MM),  # closed
+        ([(0, 0), (2.0, 0.0), (2.0, 2.0)], MM),  # unclosed, integer zeros as gerbonara may give
+        ([(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 0.0), (0.0, 0.0)], MM),  # start repeated
+        ([(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 5e-7)], MM),  # ends 5e-7 from its start
+        ([(0.1, 0.2), (0.3, 0.2), (0.3, 0.7)], Inch),
+        ([(0.5, 0.0), (0.5, 0.0)], MM),  # degenerate
+    ]
+    for outline, unit in cases:
+        r = go.Region(unit=unit, polarity_dark=False)  # as the parser builds it: no close()
+        r.outline, r.arc_centers = list(outline), [None] * (len(outline) - 1)
+        r._pcbg_line = 12
+        fast = gmod._Features("t.gbr", 0.002)
+        gmod._GerbonaraSink(fast)(r)
+        slow = gmod._Features("t.gbr", 0.002)
+        k = 25.4 if unit == Inch else 1.0
+        slow.region([((k * p[0], k * p[1]), (k * q[0], k * q[1]), None) for p, q, _ in r.iter_segments()],
+                    False, 12)
+        assert len(fast.region_rings) == len(slow.region_rings) == 1
+        a, b = fast.region_rings[0], slow.region_rings[0]
+        assert a.shape == b.shape and np.array_equal(a, b), outline
+        assert (fast.region_run, fast.region_line, fast.run_dark, fast.n_points) == \
+               (slow.region_run, slow.region_line, slow.run_dark, slow.n_points)
+
+
+@st.composite
+def _statements(draw):
+    """A random statement sequence, mostly valid: coordinates with any mix of G code, X/Y/I/J
+    (signs, omitted ones) and D code, arcs in both quadrant modes, regions with several
+    contours, polarity, step-and-repeat, and now and then a statement gerbonara refuses."""
+    num = st.tuples(st.integers(-3_000_000, 3_000_000), st.booleans()).map(
+        lambda t: ("-" if t[0] < 0 else "+" if t[1] and t[0] % 7 == 0 else "") + str(abs(t[0])))
+    out, mode, region, sr = [], "G01", False, False
+    for _ in range(draw(st.integers(1, 40))):
+        kind = draw(st.sampled_from(["coord"] * 6 + ["mode", "quadrant", "region", "polarity", "ap", "sr", "odd"]))
+        if kind == "coord":
+            g = draw(st.sampled_from(["", "", "", "G01", "G02", "G03"]))
+            mode = g or mode
+            d = draw(st.sampled_from(["D01", "D01", "D01", "D02", "D1", "D2"] + ([] if region else ["D03", "D3"])))
+            x, y = draw(st.none() | num), draw(st.none() | num)
+            i = j = None
+            if mode != "G01" and d in ("D01", "D1"):
+                i, j = draw(num), draw(num)
+                if draw(st.integers(0, 9)) == 0:
+                    i = None  # a missing I: gerbonara warns
+            out.append(g + "".join(f"{k}{v}" for k, v in zip("XYIJ", (x, y, i, j)) if v is not None) + d + "*")
+        elif kind == "mode":
+            mode = draw(st.sampled_from(["G01", "G02", "G03"]))
+            out.append(mode + "*")
+        elif kind == "quadrant":
+            out.append(draw(st.sampled_from(["G75*", "G75*", "G74*"])))
+        elif kind == "region":
+            out.append("G37*" if region else "G36*")
+            region = not region
+        elif kind == "polarity":
+            out.append(draw(st.sampled_from(["%LPC*%", "%LPD*%"])))
+        elif kind == "ap" and not region:
+            out.append(draw(st.sampled_from(["D10*", "D11*", "D12*"])))
+        elif kind == "sr" and not region:
+            out.append("%SR*%" if sr else draw(st.sampled_from(["%SRX2Y1I3.0J0*%", "%SRX1Y2I0J-2.5*%"])))
+            sr = not sr
+        elif kind == "odd":
+            out.append(draw(st.sampled_from(["X1Y1*", "G1X5D01*", "G04 note*", "X1 Y2D01*", "D03*", "G37*"])))
+    return out
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(_statements(), st.sampled_from([HEADER_MM, HEADER_IN]))
+def test_fast_path_matches_gerbonara_on_random_statements(tmp_path, stmts, header):
+    """Random statement sequences (modes, signs, omitted coordinates, regions, polarity,
+    step-and-repeat, errors): the fast path and gerbonara find the same, or fail the same."""
+    body = "%ADD10C,0.1*%\n%ADD11R,0.2X0.3*%\n%ADD12C,0*%\nD10*\n" + "\n".join(stmts) + "\n"
+    assert_same_features(write(tmp_path, body, header=header))

@@ -1,15 +1,25 @@
 """Time the Gerber reader (both backends) on corpus files; wall and CPU time, best of N.
 
     python tools/bench_gerber.py [FILE ...] [--backend gerbonara|pygerber|both] [--repeat N]
+                                 [--synthetic N] [--stages] [--reference] [--profile]
 
 Without files it times kicad-older/chibi_2024-F.Cu.gbr from ../shared/corpus (7,373 objects).
-CPU time is the process's own, so it is the fairer figure on a shared machine.
+``--synthetic N`` adds bench_plan's synthetic board of N traces (20,000 in issue 2). ``--stages``
+splits a gerbonara read into parsing (statements to features) and building (geometry);
+``--reference`` also times gerbonara's own statement code without the fast path (the same
+features, slower). ``--profile`` prints the top of a cProfile of one read per file.
+CPU time is the process's own, so it is the fairer figure on a shared machine; the load
+average is printed before and after (a busy machine makes the wall times of the two threads
+the union uses longer).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import os
+import pstats
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,28 +29,92 @@ ROOT = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("PCBGANTRY_CORPUS", ROOT.parent / "shared" / "corpus"))
 
 
+def best(fn, repeat: int) -> tuple[float, float, object]:
+    """(best wall, best CPU, last result) of ``repeat`` calls."""
+    wall, cpu, out = [], [], None
+    for _ in range(repeat):
+        w, c = time.perf_counter(), time.process_time()
+        out = fn()
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return min(wall), min(cpu), out
+
+
+def stages(path: str, repeat: int, fast: bool) -> str:
+    """Best parse (statements to features) and best build (features to geometry) of a read."""
+    from pcbgantry.board import gerber as g
+
+    text = g._read_text(path)
+    parse, build = [], []
+    for _ in range(repeat):
+        f = g._Features(path, 0.002)
+        w, c = time.perf_counter(), time.process_time()
+        g._read_gerbonara(path, text, f, fast=fast)
+        parse.append((time.perf_counter() - w, time.process_time() - c))
+        w, c = time.perf_counter(), time.process_time()
+        g._build(f)
+        build.append((time.perf_counter() - w, time.process_time() - c))
+    (pw, pc), (bw, bc) = [(min(t[0] for t in ts), min(t[1] for t in ts)) for ts in (parse, build)]
+    return f"parse wall {pw:6.3f} cpu {pc:6.3f} s, build wall {bw:6.3f} cpu {bc:6.3f} s"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("files", nargs="*")
     ap.add_argument("--backend", default="both", choices=["gerbonara", "pygerber", "both"])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--synthetic", type=int, default=0, metavar="N", help="add a synthetic board of N traces")
+    ap.add_argument("--stages", action="store_true", help="parse and build times (gerbonara)")
+    ap.add_argument("--reference", action="store_true", help="also gerbonara's own statement code")
+    ap.add_argument("--profile", action="store_true", help="cProfile one read per file")
     args = ap.parse_args()
+    from pcbgantry.board import gerber as g
     from pcbgantry.board.gerber import read_gerber
 
-    files = args.files or [str(CORPUS / "kicad-older" / "chibi_2024-F.Cu.gbr")]
+    print("load average %.2f %.2f %.2f" % os.getloadavg())
+    files = args.files or ([] if args.synthetic else [str(CORPUS / "kicad-older" / "chibi_2024-F.Cu.gbr")])
+    tmp = tempfile.TemporaryDirectory()
+    if args.synthetic:
+        import bench_plan
+
+        p = Path(tmp.name) / f"synthetic-{args.synthetic}-F_Cu.gbr"
+        bench_plan.synthetic_gerber(p, args.synthetic)
+        files.append(str(p))
     backends = ["gerbonara", "pygerber"] if args.backend == "both" else [args.backend]
     for f in files:
         for be in backends:
             read_gerber(f, backend=be)  # warm imports and grammar
-            wall, cpu = [], []
-            for _ in range(args.repeat if be == "gerbonara" else 1):
-                w, c = time.perf_counter(), time.process_time()
-                layer = read_gerber(f, backend=be)
-                wall.append(time.perf_counter() - w)
-                cpu.append(time.process_time() - c)
+            wall, cpu, layer = best(lambda: read_gerber(f, backend=be), args.repeat if be == "gerbonara" else 1)
             n = layer.n_draws + layer.n_flashes + layer.n_regions
             print(f"{Path(f).name:32s} {be:9s} objects {n:6d}  dark {layer.dark.area:11.3f} mm^2  "
-                  f"wall {min(wall):6.3f} s  cpu {min(cpu):6.3f} s")
+                  f"wall {wall:6.3f} s  cpu {cpu:6.3f} s")
+            if be != "gerbonara":
+                continue
+            if args.reference:
+                fast = g._read_gerbonara
+
+                def reference(path, text, feats, fast_path=True):
+                    return fast(path, text, feats, fast=False)
+
+                g._read_gerbonara = reference
+                try:
+                    wall, cpu, ref = best(lambda: read_gerber(f), args.repeat)
+                finally:
+                    g._read_gerbonara = fast
+                print(f"{'':32s} {'(own)':9s} objects {n:6d}  dark {ref.dark.area:11.3f} mm^2  "
+                      f"wall {wall:6.3f} s  cpu {cpu:6.3f} s  (gerbonara's statement code)")
+            if args.stages:
+                print(f"{'':32s} {'stages':9s} {stages(f, args.repeat, True)}")
+                if args.reference:
+                    print(f"{'':32s} {'(own)':9s} {stages(f, args.repeat, False)}")
+            if args.profile:
+                pr = cProfile.Profile()
+                pr.enable()
+                read_gerber(f)
+                pr.disable()
+                pstats.Stats(pr).sort_stats("tottime").print_stats(20)
+    print("load average %.2f %.2f %.2f" % os.getloadavg())
+    tmp.cleanup()
 
 
 if __name__ == "__main__":

@@ -4,13 +4,17 @@ Two backends sit behind ``read_gerber``: gerbonara (default; fast and reads many
 pygerber (its Parser2 command buffer; slower and stricter). Both feed the same ``_Features``
 collector (everything in mm, arcs already flattened), so the geometry, the polarity rules and the
 draw centrelines are built by one piece of code and the two backends cross-check each other.
+With gerbonara, plain coordinate statements (D01/D02/D03 with X/Y/I/J) take a fast path in our
+parser subclass that keeps gerbonara's state as gerbonara would and hands ``_Features`` numbers
+instead of graphics objects; everything else is gerbonara's own code (tests compare the two).
 
 Geometry is built with shapely 2 array functions: strokes (chained draws of one aperture) are
 buffered per aperture, flashes are copies of one template per aperture moved by
 ``shapely.transform``, and each run of same-polarity objects is merged by one (disjoint-subset)
-union; a clear run is then subtracted from what was drawn before it (file order). The image so
-far is kept as disjoint polygons with boxes (``_Canvas``), so each later run only touches its
-neighbourhood and files that switch polarity thousands of times stay fast.
+union, a big run in two halves that do not touch on two threads; a clear run is then subtracted
+from what was drawn before it (file order). The image so far is kept as disjoint polygons with
+boxes (``_Canvas``), so each later run only touches its neighbourhood and files that switch
+polarity thousands of times stay fast.
 """
 
 from __future__ import annotations
@@ -210,11 +214,15 @@ class _Features:
         self._keep: list = []  # keeps keyed objects alive so id() keys stay unique
         self.run = -1
         self.run_dark: list[bool] = []
-        self.draw_pts: list[np.ndarray] = []
+        # draws' points in file order: chunks of (k, 2) arrays, and straight draws' end points
+        # gathered flat (x1, y1, x2, y2, ...) in _xy until an arc closes the chunk
+        self.draw_chunks: list[np.ndarray] = []
+        self._xy: list[float] = []
+        self.draw_n: list[int] = []  # points per draw
         self.draw_ap: list[int] = []
         self.draw_run: list[int] = []
         self.draw_line: list[int] = []
-        self.flash_xy: list[tuple[float, float]] = []
+        self.flash_xy: list[float] = []  # flat x, y, x, y, ...
         self.flash_ap: list[int] = []
         self.flash_run: list[int] = []
         self.flash_line: list[int] = []
@@ -263,11 +271,29 @@ class _Features:
             self.run_dark.append(dark)
         return self.run
 
+    def _flush_xy(self) -> None:
+        if self._xy:
+            self.draw_chunks.append(np.array(self._xy, dtype=float).reshape(-1, 2))
+            self._xy = []
+
+    def draw_points(self) -> np.ndarray:
+        """All draws' points (n, 2) in file order (``draw_n`` of them per draw)."""
+        self._flush_xy()
+        if not self.draw_chunks:
+            return np.zeros((0, 2))
+        if len(self.draw_chunks) > 1:
+            self.draw_chunks = [np.concatenate(self.draw_chunks)]
+        return self.draw_chunks[0]
+
+    def flash_points(self) -> np.ndarray:
+        return np.array(self.flash_xy, dtype=float).reshape(-1, 2)
+
     # objects
     def line(self, x1, y1, x2, y2, ap: int, dark: bool, line: int):
         # coordinates of lines and flashes are range-checked in bulk by check_ranges()
         self.n_points += 2
-        self.draw_pts.append(np.array([[x1, y1], [x2, y2]], dtype=float))
+        self._xy += (x1, y1, x2, y2)
+        self.draw_n.append(2)
         self.draw_ap.append(ap)
         self.draw_run.append(self._run(dark))
         self.draw_line.append(line)
@@ -277,16 +303,28 @@ class _Features:
         pts, capped = flatten_arc(p1, p2, centre, clockwise, self.tol)
         self.capped_arcs += capped
         self._count(len(pts), line)
-        self.draw_pts.append(pts)
+        self._flush_xy()
+        self.draw_chunks.append(pts)
+        self.draw_n.append(len(pts))
         self.draw_ap.append(ap)
         self.draw_run.append(self._run(dark))
         self.draw_line.append(line)
 
     def flash(self, x, y, ap: int, dark: bool, line: int):
-        self.flash_xy.append((x, y))
+        self.flash_xy += (x, y)
         self.flash_ap.append(ap)
         self.flash_run.append(self._run(dark))
         self.flash_line.append(line)
+
+    def region_ring(self, ring: np.ndarray, dark: bool, line: int):
+        """A contour of straight edges given as its outline points (k, 2), range-checked: the
+        ring ``region`` makes of the same edges."""
+        while len(ring) > 1 and (ring[-1] == ring[0]).all():
+            ring = ring[:-1]
+        self._count(len(ring), line)
+        self.region_rings.append(ring)
+        self.region_run.append(self._run(dark))
+        self.region_line.append(line)
 
     def region(self, segments, dark: bool, line: int):
         """``segments``: iterable of (p1, p2, None) for lines or (p1, p2, (clockwise, centre))."""
@@ -332,12 +370,114 @@ def _translated(template: BaseGeometry, xy: np.ndarray) -> np.ndarray:
 _union_all = getattr(shapely, "disjoint_subset_union_all", shapely.union_all)
 
 
-def _union(parts: list) -> BaseGeometry:
-    if not parts:
+def _union(parts) -> BaseGeometry:
+    if not len(parts):
         return _EMPTY
     if len(parts) == 1:
         return parts[0]
     return _union_all(np.asarray(parts, dtype=object))
+
+
+# A run of at least this many objects is unioned in two halves on two threads (below it the
+# union takes a few tens of ms and the split would not pay)
+SPLIT_UNION_MIN = 4000
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of the graph on 0..n-1 with edges (a[i], b[i]): a label per node,
+    numbered in the order of each component's smallest node."""
+    lab = np.arange(n)
+    while True:
+        la, lb = lab[a], lab[b]
+        diff = la != lb
+        if not diff.any():
+            break
+        a, b, la, lb = a[diff], b[diff], la[diff], lb[diff]
+        np.minimum.at(lab, np.maximum(la, lb), np.minimum(la, lb))  # hook the larger root
+        while True:  # point every node at its root (roots are the smallest nodes)
+            nxt = lab[lab]
+            if (nxt == lab).all():
+                break
+            lab = nxt
+    return np.unique(lab, return_inverse=True)[1]
+
+
+def _halves(geoms: np.ndarray) -> np.ndarray | None:
+    """Split ``geoms`` into two sides with about the same number of vertices such that no
+    geometry's box meets a box on the other side (so the sides' unions are disjoint and their
+    parts together are the union of all); True marks side 0. None when no such split is even
+    (a pour whose box covers the board puts everything in one group)."""
+    tree = shapely.STRtree(geoms)
+    i, j = tree.query(geoms)
+    lab = _components(len(geoms), i, j)
+    weight = np.bincount(lab, weights=shapely.get_num_coordinates(geoms))
+    total = weight.sum()
+    if weight.max() > 0.6 * total:
+        return None
+    # the heavy groups first, each to the lighter side; the rest in order of their first object
+    side = np.zeros(len(weight), dtype=bool)
+    acc = [0.0, 0.0]
+    for g in np.argsort(-weight, kind="stable"):
+        s = 0 if acc[0] <= acc[1] else 1
+        side[g] = s == 0
+        acc[s] += weight[g]
+    return side[lab]
+
+
+class _Parts:
+    """Disjoint polygons (two halves' unions together) as an array, their multipolygon built
+    only if it is needed (``_Canvas`` takes the parts as they are)."""
+
+    def __init__(self, *geoms: BaseGeometry):
+        parts = np.concatenate([shapely.get_parts(g) for g in geoms])
+        self.parts = parts[(shapely.get_type_id(parts) == 3) & ~shapely.is_empty(parts)]
+
+    @property
+    def is_empty(self) -> bool:
+        return len(self.parts) == 0
+
+    @property
+    def bounds(self) -> tuple:
+        return tuple(shapely.total_bounds(self.parts))
+
+    @functools.cached_property
+    def geometry(self) -> BaseGeometry:
+        if len(self.parts) == 0:
+            return _EMPTY
+        if len(self.parts) == 1:
+            return self.parts[0]
+        return shapely.multipolygons(self.parts)
+
+
+def _geometry(g) -> BaseGeometry:
+    return g.geometry if isinstance(g, _Parts) else g
+
+
+def _union_run(pads: list, draws: list) -> tuple:
+    """(union of pads and draws, union of pads) of one polarity run, on two threads: geometries,
+    or ``_Parts`` where the run was split.
+
+    A big run is split into two halves that do not touch (``_halves``), each half's two unions
+    on its own thread (the same polygons, in another order than one union of the run gives);
+    else the two unions run beside each other as they are.
+    """
+    n_pads = len(pads)
+    # split whatever the number of cores, so the polygons' order does not depend on the machine
+    if n_pads + len(draws) >= SPLIT_UNION_MIN:
+        geoms = np.asarray(pads + draws, dtype=object)
+        first = _halves(geoms)
+        if first is not None:
+            def half(mask):
+                whole = _union(geoms[mask])
+                return whole, (_union(geoms[:n_pads][mask[:n_pads]]) if draws else whole)
+
+            (w0, p0), (w1, p1) = both(lambda: half(first), lambda: half(~first))
+            whole = _Parts(w0, w1)
+            return whole, (_Parts(p0, p1) if draws else whole)
+    if draws:
+        return both(lambda: _union(pads + draws), lambda: _union(pads))
+    p = _union(pads)
+    return p, p
 
 
 def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
@@ -350,9 +490,9 @@ def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
 
     # ---- draws: centreline segments, and strokes (chains of draws) for the geometry
     draws = Draws()
-    if f.draw_pts:
-        counts = np.fromiter((len(p) for p in f.draw_pts), dtype=np.int64, count=len(f.draw_pts))
-        pts = np.concatenate(f.draw_pts)
+    if f.draw_n:
+        counts = np.asarray(f.draw_n, dtype=np.int64)
+        pts = f.draw_points()
         d_ap = np.asarray(f.draw_ap)
         d_run = np.asarray(f.draw_run)
         d_line = np.asarray(f.draw_line, dtype=np.int64)
@@ -414,7 +554,7 @@ def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
 
     # ---- flashes: one template per aperture, moved
     if f.flash_xy:
-        xy = np.asarray(f.flash_xy, dtype=float)
+        xy = f.flash_points()
         f.check_range(xy, np.arange(len(xy)), f.flash_line)
         f_ap = np.asarray(f.flash_ap)
         f_run = np.asarray(f.flash_run)
@@ -447,10 +587,7 @@ def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
     # ---- polarity in file order
     dark, pads = _Canvas(), _Canvas()
     for run in range(n_runs):
-        if draw_parts[run]:
-            whole, p = both(lambda: _union(pad_parts[run] + draw_parts[run]), lambda: _union(pad_parts[run]))
-        else:
-            whole = p = _union(pad_parts[run])
+        whole, p = _union_run(pad_parts[run], draw_parts[run])
         if whole.is_empty:
             continue
         if f.run_dark[run]:
@@ -475,6 +612,7 @@ class _Canvas:
         self.boxes = np.zeros((0, 4))
         self.alive = np.zeros(0, dtype=bool)
         self.tiled = False  # tiles share edges: then the parts need one union at the end
+        self.whole: BaseGeometry | None = None  # a multipolygon of exactly the live parts, if known
 
     def _near(self, g: BaseGeometry) -> np.ndarray:
         x0, y0, x1, y1 = g.bounds
@@ -512,8 +650,13 @@ class _Canvas:
         return self._near(g)
 
     def _replace(self, idx: np.ndarray, g: BaseGeometry, tile: bool = False) -> None:
+        self.whole = None
         self.alive[idx] = False
-        new = [q for q in shapely.get_parts(_polygonal(g)) if not q.is_empty]
+        if isinstance(g, _Parts):
+            new = list(g.parts)
+        else:
+            new = shapely.get_parts(_polygonal(g))
+            new = list(new[~shapely.is_empty(new)])
         if tile:
             new = [t for q in new for t in self._tiles(q)]
         if new:
@@ -535,13 +678,17 @@ class _Canvas:
     def add(self, g: BaseGeometry) -> None:
         if g.is_empty:
             return
+        first = not self.alive.any()
         idx = self._near_tiled(g)
-        self._replace(idx, shapely.union(self._gather(idx), g) if len(idx) else g)
+        self._replace(idx, shapely.union(self._gather(idx), _geometry(g)) if len(idx) else g)
+        if (first and not self.tiled and isinstance(g, BaseGeometry) and g.geom_type == "MultiPolygon"
+                and self.alive.sum() == shapely.get_num_geometries(g)):
+            self.whole = g  # what geometry() would build again from g's parts
 
     def cut(self, g: BaseGeometry) -> None:
         idx = self._near_tiled(g)
         if len(idx):
-            self._replace(idx, shapely.difference(self._gather(idx), g))
+            self._replace(idx, shapely.difference(self._gather(idx), _geometry(g)))
 
     def geometry(self) -> BaseGeometry:
         live = [self.parts[i] for i in np.nonzero(self.alive)[0]]
@@ -549,6 +696,8 @@ class _Canvas:
             return _EMPTY
         if len(live) == 1:
             return live[0]
+        if self.whole is not None:
+            return self.whole
         return self._gather(np.nonzero(self.alive)[0])
 
 
@@ -558,20 +707,113 @@ class _Canvas:
 
 _COMBINED_G = re.compile(r"^(G0?[1-3]|G7[0145]|G9[01]|G5[45])(G\d.*)$", re.DOTALL)
 
+# The fast path's statement: [G01|G02|G03] [X] [Y] [I] [J] D01|D02|D03, plain digits with an optional
+# sign, nothing else (no spaces, no decimal point). Anything else goes to gerbonara's own regexes.
+# (gerbonara 1.5 takes a one-digit G1/G2/G3 but does not change the mode for it: gerbonara's too.)
+_NUM = r"([+-]?\d{1,15})"
+_FAST_BODY = rf"(?:G0([123]))?(?:X{_NUM})?(?:Y{_NUM})?(?:I{_NUM})?(?:J{_NUM})?D0?([123])"
+_FAST_COORD = re.compile(_FAST_BODY + "$")
+# gerbonara's statement splitter (GerberParser._split_commands) with fast statements as its first
+# alternatives: the same spans, since a fast statement holds no '*', '%' or whitespace. First the
+# commonest, XnYnD0n (groups 1-3, 4 its trailing whitespace), then any (groups 5-10, 11).
+_SCAN = re.compile(rf"X{_NUM}Y{_NUM}D0([123])\*(\s*)|{_FAST_BODY}\*(\s*)"
+                   r"|G04.*?\*\s*|%.*?%\s*|[^*%]*\*\s*", re.DOTALL)
+
+
+class _GerbonaraSink:
+    """Turns what the parser finds into ``_Features`` calls as it finds it, in file order.
+
+    The old reader converted gerbonara's object list after parsing; errors of the conversion
+    (coordinates beyond any board, too many points, unsupported apertures) are therefore held
+    here and raised only after the parse, the end-of-file check and the warnings, as before.
+    """
+
+    def __init__(self, f: _Features):
+        from gerbonara import graphic_objects as go
+        from gerbonara.utils import Inch
+
+        self.f = f
+        self.failed: BaseException | None = None
+        self.regions = 0
+        self._go = go
+        self._inch = Inch
+
+    def aperture(self, ap) -> int | None:
+        f = self.f
+        idx = f._ap_index.get(id(ap))
+        if idx is not None:
+            return idx
+        try:
+            return f.aperture(id(ap), ap, lambda: _gerbonara_aperture(ap, f.tol))
+        except Exception as e:  # noqa: BLE001 - raised after the parse, like the old reader
+            self.failed = e
+            return None
+
+    def __call__(self, obj) -> None:
+        """One gerbonara graphics object (a Line, Arc, Flash or Region)."""
+        if self.failed is not None:
+            return
+        try:
+            self._convert(obj)
+        except Exception as e:  # noqa: BLE001 - raised after the parse, like the old reader
+            self.failed = e
+
+    def _convert(self, obj) -> None:
+        go, f = self._go, self.f
+        k = _INCH if obj.unit == self._inch else 1.0
+        line = getattr(obj, "_pcbg_line", 0)
+        dark = bool(obj.polarity_dark)
+        if isinstance(obj, go.Line):
+            ap = self.aperture(obj.aperture)
+            if ap is not None:
+                f.line(k * obj.x1, k * obj.y1, k * obj.x2, k * obj.y2, ap, dark, line)
+        elif isinstance(obj, go.Arc):
+            ap = self.aperture(obj.aperture)
+            if ap is not None:
+                f.arc((k * obj.x1, k * obj.y1), (k * obj.x2, k * obj.y2),
+                      (k * (obj.x1 + obj.cx), k * (obj.y1 + obj.cy)), bool(obj.clockwise), ap, dark, line)
+        elif isinstance(obj, go.Flash):
+            ap = self.aperture(obj.aperture)
+            if ap is not None:
+                f.flash(k * obj.x, k * obj.y, ap, dark, line)
+        elif isinstance(obj, go.Region):
+            self.regions += 1
+            outline, arcs = obj.outline, obj.arc_centers
+            if len(outline) >= 2 and len(arcs) < len(outline) and not any(arcs):
+                # straight edges only: the ring is the outline itself (Region.iter_segments'
+                # closing edge adds the first point again, which region() drops)
+                ring = np.array(outline, dtype=float)
+                if k != 1.0:
+                    ring = ring * k
+                if (np.abs(ring) <= MAX_COORD_MM).all():
+                    f.region_ring(ring, dark, line)
+                    return
+            segs = []
+            for p1, p2, (cw, centre) in obj.iter_segments():
+                a = None if cw is None else (bool(cw), (k * centre[0], k * centre[1]))
+                segs.append(((k * p1[0], k * p1[1]), (k * p2[0], k * p2[1]), a))
+            f.region(segs, dark, line)
+
 
 @functools.lru_cache(maxsize=1)
 def _gerbonara_parser_class():
     from gerbonara.rs274x import GerberParser
+    from gerbonara.utils import Inch, InterpMode, UnknownStatementWarning
+
+    LINEAR, CW = InterpMode.LINEAR, InterpMode.CIRCULAR_CW
+    G_MODE = {"1": LINEAR, "2": CW, "3": InterpMode.CIRCULAR_CCW}
 
     class ObjectLog(list):
         """The parser's object list; tags each object with its source line and, while a
         step-and-repeat block is open, routes objects into it (gerbonara 1.5 sends the block's
-        first object and its regions to the image instead)."""
+        first object and its regions to the image instead). The image's own log hands each
+        object to the sink instead of keeping it."""
 
-        def __init__(self, parser, block: bool = False):
+        def __init__(self, parser, block: bool = False, sink=None):
             super().__init__()
             self.parser = parser
             self.block = block
+            self.sink = sink
 
         def append(self, obj):
             if not hasattr(obj, "_pcbg_line"):
@@ -579,17 +821,29 @@ def _gerbonara_parser_class():
             p = self.parser
             if not self.block and p.step_repeat_coords is not None:
                 list.append(p.step_repeat_objects, obj)
+            elif self.sink is not None:
+                self.sink(obj)
             else:
                 super().append(obj)
 
     class LineTrackingParser(GerberParser):
         """gerbonara's parser with three fixes: source lines on objects, combined G-code blocks
         (``G75G03X..D01``) split instead of ignored, and step-and-repeat that repeats every object
-        of the block (regions too) copy by copy in file order, in the file's own units."""
+        of the block (regions too) copy by copy in file order, in the file's own units.
 
-        def __init__(self, target, **kw):
+        With ``fast`` (the default) plain coordinate statements (see ``_FAST_BODY``) are read by
+        a fast path that keeps gerbonara's graphics state exactly as gerbonara would and feeds
+        the sink numbers instead of graphics objects; a statement it is not sure of (modes it
+        does not handle, a first coordinate, warnings gerbonara would give, step-and-repeat,
+        image transforms, other number formats) goes to gerbonara's own code. Without ``fast``
+        every statement is gerbonara's (the reference the tests compare the fast path with).
+        """
+
+        def __init__(self, target, sink, fast: bool = True, **kw):
             super().__init__(target, **kw)
-            target.objects = ObjectLog(self)
+            self.sink = sink
+            self.fast = fast
+            target.objects = ObjectLog(self, sink=sink)
 
         def _split_commands(self, data):
             for cmd in super()._split_commands(data):
@@ -626,6 +880,210 @@ def _gerbonara_parser_class():
                 for dx, dy in coords:
                     for obj in block:
                         self.target.objects.append(_shifted(obj, dx, dy))
+
+        # ---- the fast path
+
+        def _fast_context(self):
+            """What the fast path needs of the state, or None where it must not run. Only
+            gerbonara's statements change these (the fast path changes the current point, the
+            interpolation mode and the last operation), so it is worked out again after each."""
+            fs, gs = self.file_settings, self.graphics_state
+            if self.sink.failed is not None:
+                return None  # the result is an error anyway: let gerbonara finish the syntax
+            dec = fs.number_format[1]
+            if (fs.zeros != "leading" or fs.notation != "absolute" or not isinstance(dec, int)
+                    or dec <= 0 or gs.unit is None or fs.unit is None
+                    or self.step_repeat_coords is not None):
+                return None
+            region = self.current_region
+            if region is not None and region.unit != gs.unit:
+                return None
+            # image transforms (IR, MI, SF, OF, AS) make map_coord more than the identity;
+            # gerbonara fixes its matrix at the first D01/D03, which is then gerbonara's
+            ident = gs._mat == (1, 0, 0, 1) and gs.image_offset == (0, 0)
+            # [0] scale, [1] mm per file unit, [2] open region, [3] identity map, [4] aperture,
+            # [5] dark, [6] aperture's index in f, [7] aperture not zero-size, [8] f, [9] run
+            # ([6], [7], [9] worked out when first needed)
+            return [10 ** dec, _INCH if gs.unit == Inch else 1.0, region, ident, gs.aperture,
+                    gs._polarity_dark, None, None, self.sink.f, None]
+
+        def _fast_coord(self, g, x, y, i, j, op, ctx) -> bool:
+            """One coordinate statement (``_FAST_BODY``'s groups), as GerberParser._parse_coord
+            would read it; False (and nothing changed) where it must go to gerbonara."""
+            gs = self.graphics_state
+            point = gs.point
+            if point is None:  # the first coordinate: gerbonara may warn about omitted ones
+                return False
+            scale = ctx[0]
+            # parse_gerber_value with leading zeros omitted is float("digits" with a point
+            # put in): the same correctly rounded number as the integer divided by 10**dec
+            # (the sign too: -(a / b) is (-a) / b, and int("-0") is 0, never -0.0)
+            nx = point[0] if x is None else int(x) / scale
+            ny = point[1] if y is None else int(y) / scale
+            if op == "2":
+                if ctx[2] is not None:
+                    return False  # a D02 in a region starts a new contour: gerbonara's
+                if g:
+                    gs.interpolation_mode = G_MODE[g]
+                gs.point = (nx, ny)
+                self.last_operation = op
+                return True
+            if not ctx[3]:
+                return False
+            region = ctx[2]
+            mode = G_MODE[g] if g else gs.interpolation_mode
+            if op == "3":
+                ap = ctx[4]
+                if region is not None or ap is None:
+                    return False
+                if g:
+                    gs.interpolation_mode = mode
+                gs.point = (nx, ny)
+                self.last_operation = op
+                idx = ctx[6]
+                if idx is None:
+                    idx = ctx[6] = self.sink.aperture(ap)
+                    if idx is None:
+                        self._ctx = None  # failed: the rest is gerbonara's
+                        return True
+                # f.flash, inlined (the same run for every object until the context changes)
+                f, k, run = ctx[8], ctx[1], ctx[9]
+                if run is None:
+                    run = ctx[9] = f._run(ctx[5])
+                f.flash_xy += (k * (nx + 0.0), k * (ny + 0.0))
+                f.flash_ap.append(idx)
+                f.flash_run.append(run)
+                f.flash_line.append(self.lineno)
+                return True
+            # op == "1"
+            if mode is LINEAR:
+                if i is not None or j is not None:
+                    return False  # gerbonara's error
+            elif self.multi_quadrant_mode is not False or i is None or j is None:
+                return False  # G74, no G75 yet, or a missing I/J: gerbonara warns
+            if region is None:
+                ap = ctx[4]
+                if ap is None:
+                    return False
+                wide = ctx[7]
+                if wide is None:
+                    try:
+                        wide = ctx[7] = not math.isclose(ap.equivalent_width(), 0)
+                    except Exception:  # noqa: BLE001 - gerbonara raises it, with its message
+                        return False
+                if not wide:
+                    return False  # gerbonara warns about zero-size apertures on every draw
+            # map_coord is the identity here, but it turns -0.0 into 0.0: so does "+ 0.0"
+            x1, y1 = point[0] + 0.0, point[1] + 0.0
+            x2, y2 = nx + 0.0, ny + 0.0
+            if g:
+                gs.interpolation_mode = mode
+            gs.point = (nx, ny)
+            self.last_operation = op
+            if mode is not LINEAR:
+                ci = int(i) / scale
+                cj = int(j) / scale
+            if region is not None:  # Region.append of the Line or Arc gerbonara would make
+                if not region.outline:
+                    region.outline.append((x1, y1))
+                region.outline.append((x2, y2))
+                region.arc_centers.append(None if mode is LINEAR else (mode is CW, (ci + x1, cj + y1)))
+                return True
+            idx = ctx[6]
+            if idx is None:
+                idx = ctx[6] = self.sink.aperture(ctx[4])
+                if idx is None:
+                    self._ctx = None
+                    return True
+            f, k = ctx[8], ctx[1]
+            if mode is LINEAR:  # f.line, inlined
+                run = ctx[9]
+                if run is None:
+                    run = ctx[9] = f._run(ctx[5])
+                f.n_points += 2
+                f._xy += (k * x1, k * y1, k * x2, k * y2)
+                f.draw_n.append(2)
+                f.draw_ap.append(idx)
+                f.draw_run.append(run)
+                f.draw_line.append(self.lineno)
+            else:
+                try:
+                    f.arc((k * x1, k * y1), (k * x2, k * y2), (k * (x1 + ci), k * (y1 + cj)),
+                          mode is CW, idx, ctx[5], self.lineno)
+                except Exception as e:  # noqa: BLE001 - raised after the parse
+                    self.sink.failed = e
+                    self._ctx = None
+            return True
+
+        def parse(self, data, filename=None):
+            if not self.fast:
+                return super().parse(data, filename=filename)
+            # GerberParser.parse with the fast path in front of its regexes (same statements,
+            # same order, same line numbers and messages)
+            filename = self.filename = filename or "<unknown>"
+            regex_cache = [(re.compile(exp), getattr(self, f"_parse_{name}"))
+                           for name, exp in self.STATEMENT_REGEXES.items()]
+            fast_coord = self._fast_coord
+            fast_context = self._fast_context
+            fast_full = _FAST_COORD.match
+            self._ctx = None
+            lineno = self.lineno = 1
+
+            def statement(cmd):
+                m = fast_full(cmd)
+                if m is not None:
+                    ctx = self._ctx
+                    if ctx is None:
+                        ctx = self._ctx = fast_context() or False
+                    if ctx and fast_coord(*m.groups(), ctx):
+                        return
+                for le_regex, fun in regex_cache:
+                    if match := le_regex.match(cmd):
+                        try:
+                            fun(match)
+                        except Exception as e:
+                            where = f'{filename}:{self.lineno} "{self._shorten_line()}"'
+                            raise SyntaxError(f"{where}: {e}") from e
+                        break
+                else:
+                    msg = f'Unknown statement found: "{self._shorten_line()}", ignoring.'
+                    self.warn(msg, UnknownStatementWarning)
+                    self.target.comments.append(msg)
+                self._ctx = None
+
+            for mt in _SCAN.finditer(data):
+                op = mt[3]
+                if op is not None or mt[10] is not None:  # a fast statement
+                    ctx = self._ctx
+                    if ctx is None:
+                        ctx = self._ctx = fast_context() or False
+                    if ctx and (fast_coord(None, mt[1], mt[2], None, None, op, ctx) if op is not None
+                                else fast_coord(*mt.group(5, 6, 7, 8, 9, 10), ctx)):
+                        ws = mt[4] if op is not None else mt[11]
+                        if ws:
+                            lineno = self.lineno = lineno + (1 if ws == "\n" else ws.count("\n"))
+                        continue
+                raw = mt[0]
+                cmd = raw.strip().strip("%").rstrip("*")
+                if cmd:
+                    c = _COMBINED_G.match(cmd)
+                    while c:
+                        self.line = c[1]
+                        statement(c[1])
+                        cmd = c[2]
+                        c = _COMBINED_G.match(cmd)
+                    self.line = cmd
+                    statement(cmd)
+                lineno = self.lineno = lineno + raw.count("\n")
+            self.lineno = 0
+            self.line = ""
+
+            self.target.import_settings = self.file_settings
+            self.target.unit = self.file_settings.unit
+            self.target.file_attrs = self.file_attrs
+            self.target.original_path = filename
+            if not self.eof_found:
+                self.warn("File is missing mandatory M02 EOF marker. File may be truncated.")
 
     return LineTrackingParser
 
@@ -777,13 +1235,15 @@ def _summarise_warnings(messages) -> list[str]:
             for text, (line, n) in seen.items()]
 
 
-def _read_gerbonara(path: str, text: str, f: _Features) -> str:
-    from gerbonara import graphic_objects as go
+def _read_gerbonara(path: str, text: str, f: _Features, fast: bool = True) -> str:
+    """Parse with gerbonara into ``f``; ``fast=False`` reads every statement with gerbonara's own
+    code (the fast path's reference)."""
     from gerbonara.rs274x import GerberFile
     from gerbonara.utils import Inch
 
     target = GerberFile()
-    parser = _gerbonara_parser_class()(target)
+    sink = _GerbonaraSink(f)
+    parser = _gerbonara_parser_class()(target, sink, fast=fast)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -803,38 +1263,10 @@ def _read_gerbonara(path: str, text: str, f: _Features) -> str:
     if re.search(r"%\s*IPNEG", text):
         f.warnings.append("negative image polarity (IPNEG) is read as polarity-inverted objects, "
                           "not as a dark background")
-    file_unit = target.unit
-    units = "inch" if file_unit == Inch else "mm"
-    counts = {"draws": 0, "flashes": 0, "regions": 0}
-    tol = f.tol
-
-    def ap_index(ap):
-        return f.aperture(id(ap), ap, lambda: _gerbonara_aperture(ap, tol))
-
-    for obj in target.objects:
-        k = _INCH if obj.unit == Inch else 1.0
-        line = getattr(obj, "_pcbg_line", 0)
-        dark = bool(obj.polarity_dark)
-        if isinstance(obj, go.Line):
-            counts["draws"] += 1
-            f.line(k * obj.x1, k * obj.y1, k * obj.x2, k * obj.y2, ap_index(obj.aperture), dark, line)
-        elif isinstance(obj, go.Arc):
-            counts["draws"] += 1
-            f.arc((k * obj.x1, k * obj.y1), (k * obj.x2, k * obj.y2),
-                  (k * (obj.x1 + obj.cx), k * (obj.y1 + obj.cy)), bool(obj.clockwise),
-                  ap_index(obj.aperture), dark, line)
-        elif isinstance(obj, go.Flash):
-            counts["flashes"] += 1
-            f.flash(k * obj.x, k * obj.y, ap_index(obj.aperture), dark, line)
-        elif isinstance(obj, go.Region):
-            counts["regions"] += 1
-            segs = []
-            for p1, p2, (cw, centre) in obj.iter_segments():
-                a = None if cw is None else (bool(cw), (k * centre[0], k * centre[1]))
-                segs.append(((k * p1[0], k * p1[1]), (k * p2[0], k * p2[1]), a))
-            f.region(segs, dark, line)
-    f.counts = counts
-    return units
+    if sink.failed is not None:
+        raise sink.failed
+    f.counts = {"draws": len(f.draw_n), "flashes": len(f.flash_ap), "regions": sink.regions}
+    return "inch" if target.unit == Inch else "mm"
 
 
 # --------------------------------------------------------------------------------------------
