@@ -391,8 +391,7 @@ def warm_figures() -> None:
     fig, ax = plt.subplots(figsize=(2, 1))
     ax.plot([0, 1], [0, 1])
     ax.set_title("$t_a$ mm/s$^2$")
-    fig.tight_layout()
-    fig.savefig(io.BytesIO(), format="png", dpi=20, bbox_inches="tight")
+    fig.savefig(io.BytesIO(), format="png", dpi=20)
     plt.close(fig)
 
 
