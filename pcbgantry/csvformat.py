@@ -2,32 +2,50 @@
 
 Each number is written as Python's ``f"{x:.{d}f}"`` writes it (``d`` the column's decimals), or
 with ``trim_zeros`` the same with its trailing fractional zeros (and a bare point) dropped, as %g
-does: ``1.500`` -> ``1.5``, ``2.000`` -> ``2``. The value is scaled to an integer count of
-10^-d units (x 10^d, rounded half to even) and the digits are peeled off the whole column at once
-(floor of v / 10 per digit position, exact in float64 below 2^48) into a byte matrix, one fixed-width field per column; padding
-bytes (0) are dropped at the end in one pass. Measured: ~45 ns a value (1.25 us a row of 28
-columns in blocks of 8192 rows) against ~650 ns a value for np.savetxt ('%.9g'), ~1 us for
-``'%.3f' % x`` in a Python loop and ~4 us for numpy's float-to-string cast.
+does: ``1.500`` -> ``1.5``, ``2.000`` -> ``2``.
 
-Exactness: x 10^d is one rounding away from the true product, so where the product lands within
-two ulps of a half-way point (x = 0.0015 is just below 0.0015 in binary: Python writes 0.001, the
-product is exactly 1.5) the value goes to Python's own formatting, as do NaN, infinities and
-magnitudes of 2^48 units (2.8e14) or more. Those are rare, so the result equals Python's formatting of
+How: a value is scaled to an integer count of 10^-d units (x 10^d, rounded half to even), split
+(in float64, exact below 2^48) into chunks of up to 4 digits, and each chunk is looked up in a
+table of ready-made characters: a 64-bit word per chunk value, its bytes the chunk's digits
+(the first at the lowest address), in the variants that leave out leading zeros (the integer
+part), trailing zeros (``trim_zeros``) or carry the decimal point. Numeric columns of the same
+decimals are computed together, as one (k, n) array. A block of rows is then laid out as
+whole words: every piece of a row (sign, digit chunks, a label's bytes, commas) has a fixed byte
+offset in it, is shifted into the 8-byte word(s) it falls in, and each word is stored for all the
+block's rows at once into the (n, row width) byte matrix, which is thereby already the rows'
+bytes in order (the former byte-wise transpose cost ~5 ns a byte). Left-out characters are 0
+bytes, dropped at the end by one ``bytes.translate``. Measured (CPU, 2.7 M rows, tools/
+bench_csv.py): moves.csv 1.1 s and plan.csv 1.4 s, against 3.0 and 2.8 s for the former
+digit-at-a-time byte matrix: ~40 ns a value, against ~650 ns for np.savetxt ("%.6f") and
+~1.6 us for numpy's string formatting (np.char.mod, np.strings.mod, astype(StringDType)).
+
+Exactness: x 10^d is one rounding away from the true product, so where the product lands exactly
+on a half-way point (x = 0.0015 is just below 0.0015 in binary: Python writes 0.001, the
+product is exactly 1.5) the sign of the product's rounding error (Dekker's two-product) decides.
+NaN, infinities and magnitudes of 2^48 units (2.8e14) or more go to Python's own formatting, as do
+all values of a column with more than 15 decimals. So the result equals Python's formatting of
 every value at numpy speed.
 """
 
 from __future__ import annotations
 
+import functools
 import io
-from typing import BinaryIO, NamedTuple, Sequence
+from typing import BinaryIO, Iterator, NamedTuple, Sequence
 
 import numpy as np
 
-_POW10 = 10 ** np.arange(19, dtype=np.int64)  # 1 .. 1e18
-_EXACT_UNITS = float(2 ** 48)  # below this a count of units is exact and v / 10 floors right
+_EXACT_UNITS = float(2 ** 48)  # below this a count of units is exact and its splits floor right
 _SPLIT = 134217729.0  # 2^27 + 1: Veltkamp splitting of a double into two 26-bit halves
+_MAX_DECIMALS = 15  # more decimals than this: every value formatted by Python
 _COMMA, _NEWLINE, _MINUS, _POINT, _ZERO = (ord(c) for c in ",\n-.0")
-ROWS_PER_BLOCK = 8192  # rows formatted at a time: the byte matrices stay in cache (65536: 2x slower)
+_CHUNK = 4  # digits a table look-up at most: 10^4 words of 8 bytes (80 KB) stay in cache
+# rows formatted at a time: numpy's ~2 us a call paid per block (~0.4 ms), the arrays still in
+# cache (4096 measured 10-30 % slower, 16384 the same)
+ROWS_PER_BLOCK = 8192
+_U64 = np.uint64
+_WORD = np.dtype("<u8")  # byte k of a row word is its bits 8k..8k+7, on any host
+_SIGN = np.array([0, _MINUS], np.uint64)
 
 
 def python_format(x: float, decimals: int, trim_zeros: bool = False) -> str:
@@ -50,78 +68,199 @@ def _product_error(a: np.ndarray, b: float) -> np.ndarray:
     return ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
 
-def _units(x: np.ndarray, decimals: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(|x| in 10^-d units, whole numbers as float64; negative sign; mask of the values Python
-    must format: NaN, inf and the huge)."""
-    if x.dtype.kind in "iu" and decimals == 0 and (len(x) == 0 or np.abs(x).max() < _EXACT_UNITS):
-        return np.abs(x).astype(np.float64), x < 0, np.zeros(len(x), bool)
-    x = np.asarray(x, dtype=np.float64)
+def _units(cols: Sequence[np.ndarray], decimals: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Columns (k of them, n values each) in 10^-d units: (|x| in units, whole numbers as
+    float64, (k, n); its negative sign; mask of the values Python must format (NaN, inf and the
+    huge), None if none)."""
+    k, n = len(cols), len(cols[0])
+    if decimals > _MAX_DECIMALS:
+        return np.zeros((k, n)), np.zeros((k, n), bool), np.ones((k, n), bool)
+    integer = all(c.dtype.kind in "iub" for c in cols)
     scale = 10.0 ** decimals  # exact for decimals <= 22
-    y = np.abs(x * scale)
-    special = ~(y < _EXACT_UNITS)
-    if special.any():
+    y = np.empty((k, n))
+    with np.errstate(over="ignore"):  # the huge go to Python
+        for i, c in enumerate(cols):
+            if decimals:  # (a float64 scale: a float32 column times a Python float stays float32)
+                np.multiply(c, np.float64(scale), out=y[i])
+            else:
+                y[i] = c
+    neg = np.signbit(y)
+    np.abs(y, out=y)
+    special = None
+    if not y.max() < _EXACT_UNITS:  # (a NaN's max is NaN)
+        ok = y < _EXACT_UNITS
+        special = ~ok
         y[special] = 0.0
+        neg &= ok
+    if integer:
+        return y, neg, special  # whole already: an integer times 10^d below 2^48 is exact
     r = np.rint(y)  # half to even, as Python rounds an exact tie
-    # y = fl(|x| 10^d) is within half an ulp of the true product, and below 2^52 every
-    # half-way point is a float at least an ulp from any other float, so only a y exactly on
-    # one can round the wrong way: there the sign of the product's rounding error decides
-    tie = np.flatnonzero(y - np.floor(y) == 0.5)
-    if tie.size:
-        e = _product_error(np.abs(x[tie]), scale)
-        r[tie] = np.where(e > 0, np.ceil(y[tie]), np.where(e < 0, np.floor(y[tie]), r[tie]))
-    neg = np.signbit(x)
-    if special.any():
-        r[special] = 0.0
-        neg &= ~special
+    if decimals:
+        # y = fl(|x| 10^d) is within half an ulp of the true product, and below 2^52 every
+        # half-way point is a float at least an ulp from any other float, so only a y exactly on
+        # one can round the wrong way: there the sign of the product's rounding error decides
+        t = r - y
+        np.abs(t, out=t)
+        tie = t == 0.5
+        if tie.any():
+            tie = np.flatnonzero(tie)
+            row, at = np.divmod(tie, n)
+            x = np.empty(tie.size)
+            for i in np.unique(row).tolist():
+                sel = row == i
+                x[sel] = np.asarray(cols[i], dtype=np.float64)[at[sel]]
+            e = _product_error(np.abs(x), scale)
+            yt, rf = y.reshape(-1)[tie], r.reshape(-1)
+            rf[tie] = np.where(e > 0, np.ceil(yt), np.where(e < 0, np.floor(yt), rf[tie]))
     return r, neg, special
 
 
-def _field(x: np.ndarray, decimals: int, trim_zeros: bool) -> np.ndarray:
-    """The column as a (width, n) byte matrix (one value per column of it: each character
-    position is a contiguous row, so every step below is a fast row operation), 0 as padding."""
-    n = len(x)
-    a, neg, special = _units(x, decimals)
-    d = decimals
-    nmax = max(len(str(int(a.max()))) if n else 1, d + 1)  # digits, at least 0.xxx
-    point = 1 if d else 0
-    texts = [python_format(v, d, trim_zeros) for v in np.asarray(x)[special].tolist()] if special.any() else []
-    width = max(1 + nmax + point, max((len(s) for s in texts), default=0))
-    out = np.zeros((width, n), np.uint8)
-    out[0] = neg
-    out[0] *= _MINUS
-    whole = nmax - d
-    pos = [1 + k if k < whole else 1 + point + k for k in range(nmax)]  # digit k (left first) -> row
-    v = a.copy()
-    q = np.empty_like(v)
-    rem = np.empty_like(v)
-    for k in range(nmax - 1, -1, -1):  # units < 2^48: v / 10 is exact enough for floor
-        np.divide(v, 10.0, out=q)
+@functools.lru_cache(maxsize=None)
+def _table(size: int, kind: str) -> np.ndarray:
+    """The characters of every ``size``-digit chunk 0 .. 10^size - 1 as words (first character
+    in the low byte, 0 bytes left out): kind ``full`` every digit; ``lead`` without leading
+    zeros (0: nothing); ``lead1`` the same but the last digit always shown (0: "0"); ``trail``
+    without trailing zeros (0: nothing); ``pfull`` and ``ptrail`` those behind a decimal point
+    (``ptrail`` of 0: nothing, no point either)."""
+    v = np.arange(10 ** size, dtype=np.int64)
+    digits = v[:, None] // 10 ** np.arange(size - 1, -1, -1, dtype=np.int64) % 10
+    nonzero = digits != 0
+    if kind in ("lead", "lead1"):
+        shown = np.logical_or.accumulate(nonzero, axis=1)
+        if kind == "lead1":
+            shown[:, -1] = True
+    elif kind in ("trail", "ptrail"):
+        shown = np.logical_or.accumulate(nonzero[:, ::-1], axis=1)[:, ::-1]
+    else:
+        shown = np.ones_like(nonzero)
+    chars = np.where(shown, digits + _ZERO, 0)
+    if kind == "pfull":
+        chars = np.column_stack([np.full(len(v), _POINT), chars])
+    elif kind == "ptrail":
+        chars = np.column_stack([np.where(v != 0, _POINT, 0), chars])
+    shifts = 8 * np.arange(chars.shape[1], dtype=np.uint64)
+    return np.bitwise_or.reduce(chars.astype(np.uint64) << shifts, axis=1)
+
+
+@functools.lru_cache(maxsize=None)
+def _pair(size: int, first: str, second: str) -> np.ndarray:
+    """Tables ``first`` and ``second`` end to end: index v + 10^size picks the second kind."""
+    return np.concatenate([_table(size, first), _table(size, second)])
+
+
+def _chunks(v: np.ndarray, sizes: Sequence[int]) -> list[np.ndarray]:
+    """v (whole float64, below 2^48) as its chunks of ``sizes`` digits, most significant
+    first (float division is exact enough for the floors below 2^48)."""
+    out = []
+    for s in reversed(sizes[1:]):
+        p = 10.0 ** s
+        q = v / p
         np.floor(q, out=q)
-        np.multiply(q, -10.0, out=rem)
-        rem += v
-        out[pos[k]] = rem
-        v, q = q, v
-    seen = np.zeros(n, bool)
-    for k in range(nmax):
-        row = out[pos[k]]
-        if k < whole - 1:  # a leading zero is padding (the units digit always shows)
-            seen |= row != 0
-            row += _ZERO
-            row *= seen
-        else:
-            row += _ZERO
+        c = q * -p
+        c += v
+        out.append(c)
+        v = q
+    out.append(v)
+    return out[::-1]
+
+
+def _sizes(digits: int) -> list[int]:
+    """Chunks for ``digits`` digits, most significant first: as few as tables of 10^_CHUNK
+    allow, as even as can be (6 -> 3, 3: the tables smaller, more of them in cache)."""
+    m = (digits - 1) // _CHUNK + 1
+    base, extra = divmod(digits, m)
+    return [base + 1] * extra + [base] * (m - extra)
+
+
+def _gather(table: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    return table[idx.astype(np.intp)]
+
+
+# A row is laid out as pieces: (width in bytes, value), the value an int (the same bytes on
+# every row) or a uint64 array (a word a row, ours to change), its first character in the low
+# byte; 0 bytes are padding, left out of the output.
+
+
+def _numeric(cols: Sequence[np.ndarray], decimals: int, trim_zeros: bool) -> list[tuple[list, np.ndarray | None, list]]:
+    """Numeric columns of the same decimals, computed together as (k, n) arrays: per column
+    its pieces, the rows Python formats (index array or None) and their texts (the pieces then
+    leave room for the longest)."""
+    d = decimals
+    r, neg, special = _units(cols, d)
     if d:
-        out[1 + whole] = _POINT
+        p = 10.0 ** d
+        whole = r / p
+        np.floor(whole, out=whole)
+        frac = whole * -p
+        frac += r
+    else:
+        whole, frac = r, None
+    # integer part: no leading zeros, the units digit always; a chunk after the first shows its
+    # leading zeros when a chunk before it is not 0. All columns get the chunks of the widest
+    # (the top ones 0 in the narrower), each then keeps its own.
+    digits = [len(str(int(w))) for w in whole.max(axis=1).tolist()]
+    top = max(digits)
+    sizes = _sizes(top)
+    m = len(sizes)
+    int_words = []
+    left = top
+    for k, (s, c) in enumerate(zip(sizes, _chunks(whole, sizes))):
+        left -= s
+        last = "lead1" if left == 0 else "lead"
+        if k == 0:
+            int_words.append(_gather(_table(s, last), c))
+        else:
+            np.add(c, float(10 ** s), out=c, where=whole >= 10.0 ** (left + s))
+            int_words.append(_gather(_pair(s, last, "full"), c))
+    frac_words, keep = [], [0] * len(cols)
+    if d:
+        sizes_f = _sizes(d)
+        chunks = _chunks(frac, sizes_f)
+        keep = [len(chunks)] * len(cols)
         if trim_zeros:
-            run = np.ones(n, bool)
-            for k in range(nmax - 1, whole - 1, -1):  # trailing fractional zeros are padding
-                row = out[pos[k]]
-                run &= row == _ZERO
-                row *= ~run
-            out[1 + whole] *= ~run  # all zeros: no point either
-    if texts:
-        buf = b"".join(s.encode().ljust(width, b"\0") for s in texts)
-        out[:, special] = np.frombuffer(buf, np.uint8).reshape(len(texts), width).T
+            zero = [c == 0 for c in chunks]
+            later = None  # all chunks after chunk k are 0: chunk k without its trailing zeros
+            for k in range(len(chunks) - 1, 0, -1):
+                later = zero[k] if later is None else later & zero[k]
+                np.add(chunks[k - 1], float(10 ** sizes_f[k - 1]), out=chunks[k - 1], where=later)
+            all_zero = [z.all(axis=1).tolist() for z in zero]
+            for i in range(len(cols)):  # trailing chunks 0 in every row of a column: not shown
+                while keep[i] and all_zero[keep[i] - 1][i]:
+                    keep[i] -= 1
+        for k, (s, c) in enumerate(zip(sizes_f, chunks)):
+            full, cut = ("pfull", "ptrail") if k == 0 else ("full", "trail")
+            if not trim_zeros:
+                table = _table(s, full)
+            elif k == len(chunks) - 1:
+                table = _table(s, cut)
+            else:
+                table = _pair(s, full, cut)
+            frac_words.append(_gather(table, c) if max(keep) > k else None)
+        sizes_f[0] += 1  # the point
+    negative = neg.any(axis=1).tolist()
+    has_special = special.any(axis=1).tolist() if special is not None else [False] * len(cols)
+    out = []
+    for i, x in enumerate(cols):
+        pieces = [(1, _SIGN[neg[i].view(np.uint8)])] if negative[i] else []
+        # the column's top digit is in chunk `first` (those before are 0 in all its rows), whose
+        # `cut` leading bytes are 0 in all its rows too
+        first = max(k for k in range(m) if sum(sizes[k:]) >= digits[i])
+        w = int_words[first][i]
+        cut = sum(sizes[first:]) - digits[i]
+        if cut:
+            w >>= _U64(8 * cut)
+        pieces.append((sizes[first] - cut, w))
+        pieces += [(sizes[k], int_words[k][i]) for k in range(first + 1, m)]
+        pieces += [(sizes_f[k], frac_words[k][i]) for k in range(keep[i])]
+        if not has_special[i]:
+            out.append((pieces, None, []))
+            continue
+        rows = np.flatnonzero(special[i])
+        texts = [python_format(v, d, trim_zeros).encode() for v in np.asarray(x)[rows].tolist()]
+        room = max(len(t) for t in texts) - sum(piece[0] for piece in pieces)
+        if room > 0:
+            pieces.append((room, 0))
+        out.append((pieces, rows, texts))
     return out
 
 
@@ -142,73 +281,174 @@ class Labels(NamedTuple):
 
 def quote(text: str) -> str:
     """A CSV cell: quoted (quotes doubled) when it holds a comma, quote or line break."""
-    return '"' + text.replace('"', '""') + '"' if any(c in text for c in ',"\n\r') else text
+    if "," in text or '"' in text or "\n" in text or "\r" in text:
+        return '"' + text.replace('"', '""') + '"'
+    return text
 
 
 class _Encoded(NamedTuple):
-    """A Labels column ready to write: (width, n_labels) bytes of the quoted, encoded labels (0
-    as padding), and the code per row."""
+    """A Labels column ready to write: its quoted, encoded labels as words, (k, n_labels) of
+    them (8 bytes a word, 0 as padding), each label's length in bytes, and the code per row."""
 
-    table: np.ndarray
+    words: np.ndarray
+    widths: np.ndarray
     codes: np.ndarray
 
     @classmethod
     def of(cls, col: Labels) -> "_Encoded":
-        enc = [quote(str(s)).encode("utf-8") for s in col.labels]
-        if any(b"\0" in e for e in enc):
+        enc = [quote(str(s)).encode("utf-8") for s in col.labels] or [b""]
+        if b"\0" in b"".join(enc):
             raise ValueError("a CSV label holds a NUL byte")
-        width = max((len(e) for e in enc), default=0)
-        table = np.zeros((max(width, 1), max(len(enc), 1)), np.uint8)
-        for j, e in enumerate(enc):
-            table[:len(e), j] = np.frombuffer(e, np.uint8)
-        return cls(table, np.asarray(col.codes, dtype=np.intp))
+        widths = np.fromiter(map(len, enc), np.int64, len(enc))
+        k = max(1, -(-int(widths.max()) // 8))
+        buf = b"".join([e.ljust(8 * k, b"\0") for e in enc])
+        words = np.frombuffer(buf, _WORD).astype(np.uint64).reshape(len(enc), k).T.copy()
+        return cls(words, widths, np.asarray(col.codes, dtype=np.intp))
+
+    def block(self, start: int, stop: int) -> "_Encoded":
+        return _Encoded(self.words, self.widths, self.codes[start:stop])
+
+    def pieces(self) -> list:
+        """The block's pieces: the words of its codes' labels (as wide as its widest)."""
+        if len(self.widths) == 1:  # one label: the same bytes on every row
+            width = int(self.widths[0])
+            return [(min(8, width - 8 * j), int(self.words[j, 0])) for j in range(-(-width // 8))]
+        width = int(self.widths[self.codes].max())
+        return [(min(8, width - 8 * j), self.words[j][self.codes]) for j in range(-(-width // 8))]
+
+
+def _layout(pieces: Sequence[tuple], n: int) -> np.ndarray:
+    """The rows' bytes, (n, row width) uint8 (row width the pieces' total, at least 8): each
+    piece shifted into the 8-byte word(s) its bytes fall in, each word stored for all rows at
+    once (a store of 8 bytes a row; numpy's byte-wise transpose costs ~5 ns a byte)."""
+    total = max(8, sum(w for w, _ in pieces))
+    n_words = -(-total // 8)
+    const = [0] * n_words
+    parts: list[list] = [[] for _ in range(n_words)]  # per word: (array, shift in bits, left?)
+    uses: dict = {}
+    off = 0
+    for w, v in pieces:
+        g, s = divmod(off, 8)
+        spill = s + w > 8
+        if isinstance(v, np.ndarray):
+            parts[g].append((v, 8 * s, True))
+            if spill:
+                parts[g + 1].append((v, 64 - 8 * s, False))
+            uses[id(v)] = 1 + spill
+        elif v:
+            const[g] |= (v << 8 * s) & 0xFFFFFFFFFFFFFFFF
+            if spill:
+                const[g + 1] |= v >> (64 - 8 * s)
+        off += w
+    # word g of row i at byte i * total + 8 g: the last word runs into the next row, so it is
+    # stored first and the next row's first word overwrites what it spilled there
+    buf = np.empty(n * total + 8, np.uint8)
+    tmp = np.empty(n, np.uint64)
+    for g in ([n_words - 1] + list(range(n_words - 1)) if total % 8 else range(n_words)):
+        acc = None
+        for v, shift, left in parts[g]:
+            uses[id(v)] -= 1
+            if shift:
+                # the last use of a piece shifts it in place (it is a fresh array of ours)
+                out = v if not uses[id(v)] else (tmp if acc is not None else np.empty(n, np.uint64))
+                (np.left_shift if left else np.right_shift)(v, _U64(shift), out=out)
+                v = out
+            if acc is None:
+                acc = v
+            else:
+                np.bitwise_or(acc, v, out=acc)
+        col = np.ndarray((n,), _WORD, buf, 8 * g, (total,))
+        if acc is None:
+            col[...] = const[g]
+        elif const[g]:
+            np.bitwise_or(acc, _U64(const[g]), out=col)
+        else:
+            col[...] = acc
+    return buf[:n * total].reshape(n, total)
+
+
+def _format_block(cols: Sequence, decimals: Sequence[int | None], trim_zeros: bool) -> bytes:
+    """One block of rows (columns numpy arrays or _Encoded, of equal length n > 0)."""
+    fields: list = [None] * len(cols)
+    groups: dict = {}  # numeric columns of the same decimals (and kind) are formatted together
+    for j, (c, d) in enumerate(zip(cols, decimals)):
+        if isinstance(c, _Encoded):
+            fields[j] = (c.pieces(), None, [])
+        else:
+            d = int(d)
+            if d < 0:
+                raise ValueError(f"negative decimals: {d}")
+            groups.setdefault((d, c.dtype.kind in "iub"), []).append(j)
+    for (d, _), js in groups.items():
+        for j, field in zip(js, _numeric([cols[j] for j in js], d, trim_zeros)):
+            fields[j] = field
+    pieces: list = []
+    specials = []  # (byte offset, width, rows, texts)
+    off = 0
+    for j, (field, rows, texts) in enumerate(fields):
+        width = sum(w for w, _ in field)
+        if rows is not None:
+            specials.append((off, width, rows, texts))
+        pieces += field
+        pieces.append((1, _COMMA if j < len(cols) - 1 else _NEWLINE))
+        off += width + 1
+    n = len(cols[0].codes if isinstance(cols[0], _Encoded) else cols[0])
+    b = _layout(pieces, n)
+    for off, width, rows, texts in specials:
+        cells = np.frombuffer(b"".join(t.ljust(width, b"\0") for t in texts), np.uint8)
+        b[rows, off:off + width] = cells.reshape(len(texts), width)
+    # padding dropped by bytes.translate (~1 ns a byte; a boolean mask: 2-6)
+    return b.tobytes().translate(None, b"\0")
+
+
+def _prepare(columns: Sequence, decimals: Sequence[int | None]) -> tuple[list, int]:
+    if len(columns) != len(decimals):
+        raise ValueError(f"{len(columns)} columns but {len(decimals)} decimals")
+    cols = [c if isinstance(c, _Encoded) else _Encoded.of(c) if isinstance(c, Labels) else np.asarray(c)
+            for c in columns]
+    cols = [c if isinstance(c, _Encoded) or c.dtype.kind in "biuf" else np.asarray(c, dtype=np.float64)
+            for c in cols]  # (objects, numeric strings: as numbers, as before)
+    if any(not isinstance(c, _Encoded) and c.ndim != 1 for c in cols):
+        raise ValueError("a numeric column is not one-dimensional")
+    lengths = {len(c.codes) if isinstance(c, _Encoded) else len(c) for c in cols}
+    if len(lengths) > 1:
+        raise ValueError("columns of different lengths")
+    return cols, lengths.pop() if lengths else 0
+
+
+def _blocks(columns: Sequence, decimals: Sequence[int | None], trim_zeros: bool,
+            rows_per_block: int) -> Iterator[bytes]:
+    """The rows as bytes, a block of ``rows_per_block`` rows at a time."""
+    cols, n = _prepare(columns, decimals)
+    if rows_per_block < 1:
+        raise ValueError(f"rows_per_block must be positive, not {rows_per_block}")
+    for s in range(0, n, rows_per_block):
+        e = min(n, s + rows_per_block)
+        yield _format_block([c.block(s, e) if isinstance(c, _Encoded) else c[s:e] for c in cols],
+                            decimals, trim_zeros)
 
 
 def format_rows(columns: Sequence, decimals: Sequence[int | None], trim_zeros: bool = False) -> bytes:
     """CSV rows (no header) of equal-length columns, every row ending in a newline: numeric
     column j with ``decimals[j]`` decimals, each value as :func:`python_format` writes it; a
     :class:`Labels` column (its decimals None) as its quoted labels."""
-    if len(columns) != len(decimals):
-        raise ValueError(f"{len(columns)} columns but {len(decimals)} decimals")
-    if not columns:
-        return b""
-    fields = []
-    for c, d in zip(columns, decimals):
-        if isinstance(c, Labels):
-            c = _Encoded.of(c)
-        fields.append(c.table[:, c.codes] if isinstance(c, _Encoded) else _field(np.asarray(c), int(d), trim_zeros))
-    n = fields[0].shape[1]
-    if any(f.shape[1] != n for f in fields):
-        raise ValueError("columns of different lengths")
-    total = sum(f.shape[0] for f in fields) + len(fields)
-    rows = np.empty((total, n), np.uint8)
-    c = 0
-    for j, f in enumerate(fields):
-        rows[c:c + f.shape[0]] = f
-        c += f.shape[0]
-        rows[c] = _COMMA if j < len(fields) - 1 else _NEWLINE
-        c += 1
-    # row-major bytes (each CSV row's characters in order), padding dropped by bytes.translate
-    # (1.4 ns a byte here against 1.7 for a boolean mask and 3-8 for np.compress)
-    return rows.T.tobytes().translate(None, b"\0")
+    return b"".join(_blocks(columns, decimals, trim_zeros, ROWS_PER_BLOCK))
 
 
 def write_rows(fh: BinaryIO, columns: Sequence, decimals: Sequence[int | None], trim_zeros: bool = False,
                rows_per_block: int = ROWS_PER_BLOCK) -> None:
     """:func:`format_rows` to binary file ``fh``, a block of rows at a time."""
-    cols = [_Encoded.of(c) if isinstance(c, Labels) else c for c in columns]  # labels encoded once
-    n = len(cols[0].codes if isinstance(cols[0], _Encoded) else cols[0]) if cols else 0
-    for s in range(0, n, rows_per_block):
-        block = [_Encoded(c.table, c.codes[s:s + rows_per_block]) if isinstance(c, _Encoded)
-                 else c[s:s + rows_per_block] for c in cols]
-        fh.write(format_rows(block, decimals, trim_zeros))
+    for block in _blocks(columns, decimals, trim_zeros, rows_per_block):
+        fh.write(block)
 
 
 def csv_bytes(header: Sequence[str], columns: Sequence, decimals: Sequence[int | None],
-              trim_zeros: bool = False) -> bytes:
-    """A whole CSV (header line and rows) as bytes."""
+              trim_zeros: bool = False, rows_per_block: int = ROWS_PER_BLOCK) -> bytes:
+    """A whole CSV (header line and rows) as bytes. (Into a BytesIO, each block freed once
+    written: b"".join of the blocks would hold them all, twice the memory to fault in, and a
+    new page costs ~4 us on the VM measured, 0.2 s for a 214 MB moves.csv.)"""
     buf = io.BytesIO()
-    write_csv(buf, header, columns, decimals, trim_zeros)
+    write_csv(buf, header, columns, decimals, trim_zeros, rows_per_block)
     return buf.getvalue()
 
 

@@ -4,8 +4,9 @@ import io
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
-from pcbgantry.csvformat import format_rows, write_csv
+from pcbgantry.csvformat import Labels, csv_bytes, format_rows, python_format, write_csv
 
 
 def reference(columns, decimals, trim):
@@ -66,3 +67,119 @@ def test_mismatched_columns_are_errors():
         format_rows([np.zeros(3)], [3, 3])
     with pytest.raises(ValueError):
         format_rows([np.zeros(3), np.zeros(4)], [3, 3])
+
+
+# ---------------------------------------------------------------------------------------------
+# Property tests: every value as Python formats it, whatever its magnitude, sign or tie
+
+PROPERTY = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+DECIMALS = st.integers(0, 9)
+ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True)
+
+
+def scaled(d):
+    """Floats of every scale for d decimals: near the unit, near ties, beyond 2^48 units."""
+    return st.one_of(
+        ANY_FLOAT,
+        st.floats(-1e4, 1e4),
+        st.integers(-10**12, 10**12).map(lambda k: (k + 0.5) / 10.0 ** d),       # ties, in binary
+        st.integers(-10**9, 10**9).map(lambda k: k * 0.5e-6),                     # 0.5e-6 steps
+        st.integers(-2**49, 2**49).map(lambda k: k / 10.0 ** d),                  # about 2^48 units
+        st.sampled_from([0.0, -0.0, 0.5, 1.5, 2.5, -2.5, 0.0015, 0.0025, 9.9995, -0.9995,
+                         5e-324, -5e-324, 1e-300, 1e15, 1e16, 1e22, -1e300, 2.0 ** 48 / 10 ** d,
+                         2.0 ** 53, float("nan"), float("inf"), float("-inf")]),
+    )
+
+
+def columns_of(d, n):
+    return st.lists(scaled(d), min_size=n, max_size=n)
+
+
+@PROPERTY
+@given(st.data(), DECIMALS, st.booleans())
+def test_property_one_column(data, d, trim):
+    x = data.draw(st.lists(scaled(d), min_size=1, max_size=60))
+    assert format_rows([np.array(x)], [d], trim).decode() == reference([x], [d], trim)
+
+
+@PROPERTY
+@given(st.data(), DECIMALS, st.booleans(), st.integers(1, 40), st.integers(2, 4))
+def test_property_columns_of_the_same_decimals(data, d, trim, n, k):
+    # formatted together: each column keeps its own width, sign, trimmed chunks, specials
+    kinds = st.one_of(columns_of(d, n), st.lists(st.floats(0, 10), min_size=n, max_size=n),
+                      st.lists(st.sampled_from([0.0, 1.0, 10.0, 0.25]), min_size=n, max_size=n))
+    cols = [np.array(data.draw(kinds)) for _ in range(k)]
+    assert format_rows(cols, [d] * k, trim).decode() == reference(cols, [d] * k, trim)
+
+
+@PROPERTY
+@given(st.lists(st.integers(-2**63, 2**63 - 1), min_size=1, max_size=40), DECIMALS, st.booleans())
+@example([-2**63, 2**63 - 1, 0, -1, 2**48, -2**48, 2**48 - 1, 2**53 + 1], 0, False)
+def test_property_integers(x, d, trim):
+    a = np.array(x, dtype=np.int64)
+    assert format_rows([a], [d], trim).decode() == reference([a], [d], trim)
+    u = np.abs(a[a > 0]).astype(np.uint64)
+    if len(u):
+        assert format_rows([u], [d], trim).decode() == reference([u], [d], trim)
+
+
+@PROPERTY
+@given(st.lists(st.floats(width=32), min_size=1, max_size=40), DECIMALS, st.booleans())
+def test_property_float32_and_bool(x, d, trim):
+    a = np.array(x, dtype=np.float32)
+    assert format_rows([a, a > 0], [d, d], trim).decode() == reference([a, a > 0], [d, d], trim)
+
+
+@pytest.mark.parametrize("d", [10, 12, 15, 16, 20, 25])
+def test_many_decimals(d):
+    x = [0.0, -0.0, 1.0, 0.1, 1 / 3, -2.5e-7, 123.456, 1e-30, 0.5e-15, float("nan"), 1e300]
+    for trim in (False, True):
+        assert format_rows([np.array(x)], [d], trim).decode() == reference([x], [d], trim)
+
+
+def test_negative_decimals_are_errors():
+    with pytest.raises(ValueError):
+        format_rows([np.zeros(3)], [-1])
+
+
+LABELS = st.lists(st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\0"), max_size=20),
+                  min_size=1, max_size=6)  # (no NUL: an error; no lone surrogates: not UTF-8)
+
+
+@PROPERTY
+@given(st.data(), LABELS, st.integers(1, 60), st.integers(1, 17), st.booleans())
+def test_property_blocks_do_not_change_the_output(data, labels, n, block, trim):
+    # numbers, labels of every width (1 or many), ties and specials, in blocks of any size
+    x = np.array(data.draw(columns_of(3, n)))
+    y = np.array(data.draw(st.lists(st.floats(-1e6, 1e6), min_size=n, max_size=n)))
+    codes = np.array(data.draw(st.lists(st.integers(0, len(labels) - 1), min_size=n, max_size=n)))
+    cols = [np.arange(n), Labels(labels, codes), x, y, Labels(labels[:1], np.zeros(n, np.int64))]
+    decimals = [0, None, 3, 6, None]
+    whole = csv_bytes(["i", "k", "x", "y", "s"], cols, decimals, trim)
+    fh = io.BytesIO()
+    write_csv(fh, ["i", "k", "x", "y", "s"], cols, decimals, trim, rows_per_block=block)
+    assert fh.getvalue() == whole
+    assert csv_bytes(["i", "k", "x", "y", "s"], cols, decimals, trim, rows_per_block=block) == whole
+    assert whole == b"i,k,x,y,s\n" + format_rows(cols, decimals, trim)
+
+    def cell(s):
+        return '"' + s.replace('"', '""') + '"' if any(c in s for c in ',"\n\r') else s
+    expect = "".join(f"{i},{cell(labels[c])},{python_format(a, 3, trim)},{python_format(b, 6, trim)},"
+                     f"{cell(labels[0])}\n" for i, c, a, b in zip(range(n), codes.tolist(), x.tolist(), y.tolist()))
+    assert whole.decode() == "i,k,x,y,s\n" + expect
+
+
+def test_block_boundaries_on_a_large_table():
+    rng = np.random.default_rng(7)
+    n = 20_000
+    names = ["a", "bb", "c" * 30]
+    codes = rng.integers(0, 3, n)
+    cols = awkward(rng, n)
+    decimals = [3, 3, 4, 4, 3, 6, 2, 0]
+    whole = format_rows(cols + [Labels(names, codes)], decimals + [None], True)
+    rows = reference(cols, decimals, True).splitlines()
+    assert whole.decode() == "".join(f"{r},{names[c]}\n" for r, c in zip(rows, codes.tolist()))
+    for block in (999, 8191, 8193, 65536):
+        fh = io.BytesIO()
+        write_csv(fh, list("abcdefghi"), cols + [Labels(names, codes)], decimals + [None], True, rows_per_block=block)
+        assert fh.getvalue() == b"a,b,c,d,e,f,g,h,i\n" + whole
