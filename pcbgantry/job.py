@@ -381,18 +381,27 @@ def import_for_figures() -> None:
 
 
 def warm_figures() -> None:
-    """What a figures worker does while it waits: import matplotlib and draw once (fonts, the
-    mathtext parser and Agg are set up on first use, which costs as much again)."""
+    """What a figures worker does while it waits: import matplotlib and draw both figures once on
+    a tiny job (fonts, tick and colorbar machinery, the mathtext parser and Agg are set up on
+    first use, which costs as much again as a drawing)."""
     import_for_figures()
-    import io
+    import shapely
 
-    import matplotlib.pyplot as plt
+    from .machine import default_machine
+    from .movetable import PLUNGE, PRINT, RETRACT, TRAVEL
+    from .planner import plan_moves
+    from .report.preview import PreviewData
 
-    fig, ax = plt.subplots(figsize=(2, 1))
-    ax.plot([0, 1], [0, 1])
-    ax.set_title("$t_a$ mm/s$^2$")
-    fig.savefig(io.BytesIO(), format="png", dpi=20)
-    plt.close(fig)
+    start = np.array([[0, 0, 12], [5, 5, 12], [5, 5, 10], [15, 5, 10.0]])
+    end = np.array([[5, 5, 12], [5, 5, 10], [15, 5, 10], [15, 5, 12.0]])
+    kind = np.array([TRAVEL, PLUNGE, PRINT, RETRACT], dtype=np.int8)
+    n = len(kind)
+    moves = Moves(start, end, kind, np.full(n, 20.0), np.zeros(n, np.int32), np.full(n, np.inf), np.zeros(n),
+                  ["warm"])
+    plan = plan_moves(moves, default_machine())
+    copper = [("copper_top", shapely.box(4, 4, 16, 6))]
+    preview_png(PreviewData(copper, start, end, kind, np.asarray(plan.v_peak), "warm"))
+    profile_png(plan.take([showcase_move(plan)]))
 
 
 def preview_png(data) -> bytes:
