@@ -7,7 +7,7 @@ stage reports, and writes OUTDIR (everything computed first, every file written 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -121,13 +121,31 @@ def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimat
     return outline_paths(layer, t.outline_tool_diameter_mm)
 
 
-def _offload(worker: Worker | None, small: bool, fn, *args) -> Pending:
+def _offload(worker: Worker | None, small: bool, fn, *args, preimport: bool = True) -> Pending:
     """``fn(*args)`` on another core: in the warm worker when the arguments are small enough to
-    pickle cheaply, else in a child forked now, which shares them (matplotlib imported first)."""
+    pickle cheaply, else in a child forked now, which shares them (with ``preimport``
+    matplotlib is imported here first, where the child's result is awaited next; else the child
+    imports what it needs while this process goes on)."""
     if worker is not None and small:
         return worker.submit(fn, *args)
-    import_for_figures()
+    if preimport:
+        import_for_figures()
     return Pending(fn, *args)
+
+
+def _placed(paths: list, pl: Placement) -> list:
+    """``paths`` as placed on the machine: every path's points in one ``pl.apply``, each path
+    then a view of the result (ordering is done on machine coordinates: placed afterwards, the
+    same distances would round differently and break grid-aligned ties another way)."""
+    from .toolpath.paths import Path
+
+    if not paths:
+        return []
+    n = np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths))
+    xy = pl.apply(np.concatenate([p.coords for p in paths]))
+    end = np.cumsum(n)
+    return [Path(xy[a:b], p.op, p.source, p.closed, p.tool_mm)
+            for p, a, b in zip(paths, (end - n).tolist(), end.tolist())]
 
 
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
@@ -184,9 +202,9 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         measuring = None
         if tp.measure is not None:
             n_points = sum(len(p.coords) for p in tp.paths)
-            measuring = _offload(worker, n_points <= WORKER_MAX_POINTS, tp.measure)
+            measuring = _offload(worker, n_points <= WORKER_MAX_POINTS, tp.measure, preimport=False)
         t1 = time.perf_counter()
-        placed = [replace(p, coords=pl.apply(p.coords)) for p in tp.paths]
+        placed = _placed(tp.paths, pl)
         progress.stage(f"ordering {len(placed)} paths")
         # most of 2-opt's gain comes in its first rounds (chibi: 1 round 2418 mm, 10 rounds
         # 2336 mm, converged after 37 rounds 2213 mm, at 0.14, 0.18 and 0.34 s)
@@ -298,7 +316,8 @@ def plan_csv(plan) -> bytes:
 
 
 def _lengths_by_kind(moves: Moves) -> dict:
-    L = moves.length
+    d = [moves.end[:, c] - moves.start[:, c] for c in range(3)]
+    L = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])  # np.linalg.norm(axis=1) is 7x slower
     out = {}
     for code, name in enumerate(KIND_NAMES):
         m = moves.kind == code
@@ -311,8 +330,10 @@ def summary(job: Job) -> dict:
     job.collect_measurements()
     moves = job.moves
     if len(moves):
-        pts = np.concatenate([moves.start, moves.end])
-        bounds = {"min_mm": pts.min(0).tolist(), "max_mm": pts.max(0).tolist()}
+        # column by column: a reduction along axis 0 of an (n, 3) array is 8x slower in numpy
+        cols = [(moves.start[:, c], moves.end[:, c]) for c in range(3)]
+        bounds = {"min_mm": [float(min(a.min(), b.min())) for a, b in cols],
+                  "max_mm": [float(max(a.max(), b.max())) for a, b in cols]}
     else:
         bounds = None
     layers = []
