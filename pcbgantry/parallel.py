@@ -51,14 +51,20 @@ class Pending:
         self._pid = None
         self._done = False
         self._value = None
+        self._memfd = None
         if can_fork() and not deferred:
             r, w = os.pipe()
+            if hasattr(os, "memfd_create"):
+                self._memfd = os.memfd_create("pcbgantry-result", os.MFD_CLOEXEC)
             pid = os.fork()
             if pid == 0:  # the child: compute, send, leave without running the parent's exit code
                 os.close(r)
                 status = 0
                 try:
-                    payload = pickle.dumps((True, fn(*args, **kwargs)), protocol=pickle.HIGHEST_PROTOCOL)
+                    value = fn(*args, **kwargs)
+                    if self._memfd is not None and isinstance(value, (bytes, bytearray)) and len(value) >= SPILL_BYTES:
+                        value = _spill(self._memfd, value)
+                    payload = pickle.dumps((True, value), protocol=pickle.HIGHEST_PROTOCOL)
                 except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent
                     status = 1
                     try:
@@ -73,6 +79,11 @@ class Pending:
             os.close(w)
             self._pid, self._pipe = pid, r
 
+    def _close_memfd(self):
+        if self._memfd is not None:
+            fd, self._memfd = self._memfd, None
+            os.close(fd)
+
     def __del__(self):
         # never collected (the caller failed first): close the pipe, so a child still writing
         # gets EPIPE and ends, and reap it
@@ -83,6 +94,7 @@ class Pending:
                 os.waitpid(self._pid, 0)
             except OSError:
                 pass
+        self._close_memfd()
 
     def result(self):
         """The function's return value; its exception re-raised here if it raised."""
@@ -102,10 +114,39 @@ class Pending:
                         self._value = pickle.loads(data)
                     except Exception as exc:  # a result or exception that does not unpickle
                         self._value = (False, ChildError(f"worker result could not be read back: {exc}"))
+                if self._value[0] and isinstance(self._value[1], _Spilled):
+                    self._value = (True, self._value[1].read(self._memfd))
+                self._close_memfd()
         ok, value = self._value
         if not ok:
             raise value
         return value
+
+
+# A bytes result at least this large comes back through a memory file the child writes once and
+# the parent maps (210 MB of moves.csv through pickle and a pipe cost 0.4 s in each process).
+SPILL_BYTES = 1 << 20
+
+
+class _Spilled:
+    """Marker sent by the pipe for a bytes result of ``size`` left in the memory file."""
+
+    def __init__(self, size: int):
+        self.size = size
+
+    def read(self, fd: int) -> memoryview:
+        """The result as a read-only view of the mapped file (bytes-like: len, ==, write, bytes())."""
+        import mmap
+
+        return memoryview(mmap.mmap(fd, self.size, prot=mmap.PROT_READ))
+
+
+def _spill(fd: int, value) -> _Spilled:
+    view = memoryview(value)
+    done = 0
+    while done < len(view):
+        done += os.write(fd, view[done:])
+    return _Spilled(len(view))
 
 
 def both(first, second):

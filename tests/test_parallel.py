@@ -73,6 +73,28 @@ def test_a_large_result_is_not_truncated():
     assert big == bytes(range(256)) * 40000
 
 
+def _open_fds():
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc to count descriptors")
+def test_large_bytes_results_come_back_whole_in_every_form_and_leave_no_descriptor(tmp_path):
+    from pcbgantry.outputs import write_bytes_atomic
+    from pcbgantry.parallel import SPILL_BYTES
+
+    before = _open_fds()
+    data = os.urandom(3 * SPILL_BYTES + 12345)
+    for value in (data, bytearray(data), data[:SPILL_BYTES - 1], [data[:1000]] * 3000):
+        got = Pending(lambda v=value: v).result()
+        assert got == value and len(got) == len(value)
+    got = Pending(lambda: data).result()
+    assert bytes(got) == data
+    write_bytes_atomic(tmp_path / "f.bin", got)  # what write_all does with a table
+    assert (tmp_path / "f.bin").read_bytes() == data
+    del got
+    assert _open_fds() == before
+
+
 # ----------------------------------------------------------------------------------------------
 # Worker: a child forked early that runs calls sent to it later
 
