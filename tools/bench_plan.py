@@ -58,18 +58,24 @@ def run_case(files: list[str], outdir: str) -> dict:
     m = default_machine()
     # the synthetic board is larger than the default travel
     m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}}, base=m)
-    t0, c0 = time.perf_counter(), time.process_time()
+    def cpu():  # user + sys of this process (all threads) and of its waited-for children
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime, b.ru_utime + b.ru_stime, a.ru_stime + b.ru_stime
+
+    t0, c0 = time.perf_counter(), cpu()
     job = run_plan(files, m, PlanOptions(), figures=True)
     t1 = time.perf_counter()
     write_all(outdir, render_outputs(job))
-    t2, c2 = time.perf_counter(), time.process_time()
+    if job.worker is not None:
+        job.worker.close()
+    t2, c2 = time.perf_counter(), cpu()
     stages: dict[str, float] = {}
     for k, v in job.timings_s.items():
         stages[k.split(":")[0]] = stages.get(k.split(":")[0], 0.0) + v
     stages["outputs"] = t2 - t1
     cov = [l.stats for l in job.layers if "coverage" in l.stats]
     return {
-        "wall_s": t2 - t0, "cpu_s": c2 - c0, "plan_wall_s": t1 - t0, "stages_s": stages,
+        "wall_s": t2 - t0, "cpu_s": c2[0] - c0[0], "children_cpu_s": c2[1] - c0[1], "sys_s": c2[2] - c0[2], "plan_wall_s": t1 - t0, "stages_s": stages,
         "n_moves": len(job.moves), "n_paths": sum(l.n_paths for l in job.layers),
         "cycle_time_s": job.plan.cycle_time,
         "coverage": cov[0].get("coverage") if cov else None,
@@ -109,7 +115,9 @@ def main() -> None:
             res = json.loads(r.stdout.strip().splitlines()[-1])
             print(f"== {name}: {res['n_paths']} paths, {res['n_moves']} moves, cycle {res['cycle_time_s']:.1f} s")
             print(f"   plan wall {res['plan_wall_s']:.2f} s, with outputs {res['wall_s']:.2f} s "
-                  f"(CPU {res['cpu_s']:.2f} s), peak RSS {res['peak_rss_mb']:.0f} MB")
+                  f"(CPU {res['cpu_s']:.2f} s here + {res['children_cpu_s']:.2f} s in child processes, "
+                  f"of which system {res['sys_s']:.2f} s), peak RSS {res['peak_rss_mb']:.0f} MB, "
+                  f"load {os.getloadavg()[0]:.2f}")
             for k, v in res["stages_s"].items():
                 print(f"     {k:<16} {v:7.3f} s")
             if res["coverage"] is not None:
