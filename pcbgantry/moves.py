@@ -117,75 +117,128 @@ def _op_depth(machine: Machine, op: str) -> float:
     }[op]
 
 
+def _flat_coords(paths: Sequence) -> tuple[np.ndarray, np.ndarray]:
+    """Every path's points in one (N, 2) float array, and each path's point count."""
+    cs = [p.coords for p in paths]
+    n_pts = np.fromiter(map(len, cs), dtype=np.int64, count=len(cs))
+    xy = None
+    try:  # the usual case, (n, 2) numeric arrays: one concatenation
+        xy = np.concatenate(cs)
+    except (ValueError, TypeError):
+        pass
+    if xy is None or xy.ndim != 2 or xy.shape != (int(n_pts.sum()), 2) or xy.dtype.kind not in "biuf":
+        xy = np.concatenate([np.asarray(c, float).reshape(-1, 2) for c in cs])
+    return np.asarray(xy, dtype=float), n_pts
+
+
 def paths_to_moves(paths: Sequence, machine: Machine, placement: Placement,
                    start_xy: Sequence[float] | None = None) -> Moves:
     """Ordered toolpaths (``toolpath.paths.Path``) to moves.
 
     Per path: travel at the safe height to its start, plunge, the work strokes along its points
-    (for a drill hit the plunge is the drill stroke), retract. Built with index arithmetic over
-    all paths at once.
+    (for a drill hit the plunge is the drill stroke), retract; a move of no length (a retract
+    and the next plunge at the same point, a travel to where the tool is) is left out.
+
+    The table is one continuous path through vertices (a path of n points gives n + 2: its
+    first point at the safe height, its points at the work height, its last point at the safe
+    height), so it is built as the vertex list, one ``repeat`` of the points; start is the
+    vertex list but its last row, end the list but its first. The lengths that decide which
+    rows vanish come from the points' differences (numpy's norm of the same rows, bit for bit).
     """
     if not paths:
         return Moves()
     t = machine.tool
     safe_z = t.surface_z_mm + t.pen_up_mm
-    n_pts = np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths))
+    n = len(paths)
+    xy, n_pts = _flat_coords(paths)
+    if (n_pts < 1).any():
+        raise ValueError("paths_to_moves: a path without points")
+    # per operation (a handful), then per path by code
     ops = [p.op for p in paths]
-    is_drill = np.fromiter((o == "drill" for o in ops), dtype=bool, count=len(paths))
-    work_z = np.fromiter((_op_depth(machine, o) for o in ops), dtype=float, count=len(paths))
-    work_kind = np.fromiter((_OP_KIND[o] for o in ops), dtype=np.int8, count=len(paths))
-    work_kind[work_kind == DRILL] = CUT  # routing along a slot
-    pts = placement.apply(np.concatenate([np.asarray(p.coords, float).reshape(-1, 2) for p in paths]))
-    first = np.concatenate([[0], np.cumsum(n_pts)[:-1]])
-    last = first + n_pts - 1
-
-    # Rows per path: travel, plunge, (n - 1) work strokes, retract. A drill hit has no strokes
-    # (its plunge is the drill stroke); a routed slot (a drill path of two points) is cut along.
-    n_work = n_pts - 1
-    rows = 3 + n_work
-    row0 = np.concatenate([[0], np.cumsum(rows)[:-1]])
-    total = int(rows.sum())
-    start = np.empty((total, 3))
-    end = np.empty((total, 3))
-    kind = np.empty(total, dtype=np.int8)
-    feed = np.empty(total)
-
+    uops = list(dict.fromkeys(ops))
+    op_z = np.array([_op_depth(machine, o) for o in uops], dtype=float)
+    op_kind = np.array([_OP_KIND[o] for o in uops], dtype=np.int8)
+    code = (np.zeros(n, dtype=np.intp) if len(uops) == 1 else
+            np.fromiter(map({o: i for i, o in enumerate(uops)}.__getitem__, ops), dtype=np.intp, count=n))
+    work_z = op_z[code]
+    is_drill = (op_kind == DRILL)[code]
+    work_kind = np.where(op_kind == DRILL, CUT, op_kind).astype(np.int8)[code]  # a slot is routed along
     if start_xy is None:
         start_xy = (machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0])
-    prev_end = np.empty((len(paths), 2))
-    prev_end[0] = start_xy
-    prev_end[1:] = pts[last[:-1]]
 
-    tr = row0
-    start[tr, :2], start[tr, 2] = prev_end, safe_z
-    end[tr, :2], end[tr, 2] = pts[first], safe_z
-    kind[tr], feed[tr] = TRAVEL, t.travel_feed_mm_s
+    # P: the tool's start, then every point at its path's work height (placed as Placement.apply
+    # does: mirror, then add the offset)
+    n_all = len(xy)
+    P = np.empty((n_all + 1, 3))
+    P[0] = start_xy[0], start_xy[1], safe_z
+    if placement.mirror_x:
+        np.subtract(placement.offset_mm[0], xy[:, 0], out=P[1:, 0])  # (-x) + dx, bit for bit
+    else:
+        np.add(xy[:, 0], placement.offset_mm[0], out=P[1:, 0])
+    np.add(xy[:, 1], placement.offset_mm[1], out=P[1:, 1])
+    P[1:, 2] = np.repeat(work_z, n_pts)
+    last = np.cumsum(n_pts)  # each path's last point, in P (1-based)
+    first = last - n_pts + 1
+    # vertices: a path's first and last points twice more (safe height), a single point 3 times
+    reps = np.ones(n_all + 1, dtype=np.int64)
+    reps[first] += 1
+    reps[last] += 1
+    V = np.repeat(P, reps, axis=0)
+    rows = n_pts + 2  # travel, plunge, n - 1 strokes, retract
+    row0 = np.cumsum(rows) - rows  # each path's travel row = its first vertex - 1
+    total = int(rows.sum())
+    V[row0 + 1, 2] = safe_z
+    V[row0 + rows, 2] = safe_z
 
-    pl = row0 + 1
-    start[pl, :2], start[pl, 2] = pts[first], safe_z
-    end[pl, :2], end[pl, 2] = pts[first], work_z
-    kind[pl] = np.where(is_drill, DRILL, PLUNGE)
-    feed[pl] = t.plunge_feed_mm_s
+    # Which rows have a length > 1e-9 (as np.linalg.norm(end - start, axis=1) computes it:
+    # sqrt((dx*dx + dy*dy) + dz*dz)). Travels and strokes join consecutive points of P: their
+    # dz*dz is (z - z)**2, exactly 0 for a finite height; plunges and retracts are vertical
+    # (dx = x - x). Non-finite heights: the rows themselves.
+    keep = np.ones(total, dtype=bool)
+    if np.isfinite(work_z).all() and np.isfinite(safe_z):
+        d = P[1:, :2] - P[:-1, :2]
+        d *= d
+        dx = d[:, 0] + d[:, 1]
+        np.sqrt(dx, out=dx)
+        # dx[j]: point j -> j + 1 of P, path i's travel when j + 1 is its first point, else a
+        # stroke, in row j + 2 i (+ 1 after the path's plunge)
+        g = np.flatnonzero(~(dx > 1e-9))
+        if len(g):
+            i = np.searchsorted(first, g + 1, side="right") - 1
+            keep[g + 2 * i + (g + 1 != first[i])] = False
+        for at, pt in ((row0 + 1, first), (row0 + rows - 1, last)):  # plunges, retracts
+            ex = P[pt, 0] - P[pt, 0]
+            ey = P[pt, 1] - P[pt, 1]
+            ez = safe_z - work_z
+            keep[at] &= np.sqrt((ex * ex + ey * ey) + ez * ez) > 1e-9
+    else:
+        d = V[1:] - V[:-1]
+        keep = np.sqrt((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2]) > 1e-9
 
-    # Work strokes: point k -> k + 1 of each non-drill path.
-    path_of_stroke = np.repeat(np.arange(len(paths)), n_work)
-    k = np.arange(int(n_work.sum())) - np.repeat(np.cumsum(n_work) - n_work, n_work)
-    wr = np.repeat(row0 + 2, n_work) + k
-    a = np.repeat(first, n_work) + k
-    start[wr, :2], start[wr, 2] = pts[a], work_z[path_of_stroke]
-    end[wr, :2], end[wr, 2] = pts[a + 1], work_z[path_of_stroke]
-    kind[wr], feed[wr] = work_kind[path_of_stroke], t.print_feed_mm_s
-
-    rt = row0 + rows - 1
-    start[rt, :2], start[rt, 2] = pts[last], work_z
-    end[rt, :2], end[rt, 2] = pts[last], safe_z
-    kind[rt], feed[rt] = RETRACT, t.travel_feed_mm_s
-
-    source = np.repeat(np.arange(len(paths), dtype=np.int32), rows)
-    moves = Moves(start, end, kind, feed, source, np.full(total, np.inf), np.zeros(total),
-                  [p.source for p in paths])
-    # A retract followed by a plunge at the same point, or a travel of zero length, is no move.
-    return moves.take(np.linalg.norm(end - start, axis=1) > 1e-9)
+    kind = np.repeat(work_kind, rows) if len(uops) > 1 else np.full(total, work_kind[0], dtype=np.int8)
+    kind[row0] = TRAVEL
+    kind[row0 + 1] = np.where(is_drill, DRILL, PLUNGE)
+    kind[row0 + rows - 1] = RETRACT
+    feed = np.full(total, t.print_feed_mm_s)
+    feed[row0] = t.travel_feed_mm_s
+    feed[row0 + 1] = t.plunge_feed_mm_s
+    feed[row0 + rows - 1] = t.travel_feed_mm_s
+    source = np.repeat(np.arange(n, dtype=np.int32), rows)
+    if keep.all():
+        start, end = V[:-1], V[1:].copy()  # (V is not referenced elsewhere: start is its view)
+    else:
+        gone = np.flatnonzero(~keep)
+        if (V[gone].view(np.int64) == V[gone + 1].view(np.int64)).all():
+            # the rows that vanish go nowhere, bit for bit: drop their end vertex
+            vk = np.r_[True, keep]
+            V = V[np.flatnonzero(vk)]
+            start, end = V[:-1], V[1:].copy()
+        else:
+            kept = np.flatnonzero(keep)
+            start, end = V[kept], V[kept + 1]
+        kind, feed, source = kind[keep], feed[keep], source[keep]
+    m = len(kind)
+    return Moves(start, end, kind, feed, source, np.full(m, np.inf), np.zeros(m), [p.source for p in paths])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -299,6 +352,25 @@ def split_source(source: str) -> tuple[str | None, int | None]:
     return source or None, None
 
 
+def _column_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column min and max of an (N, 3) array (NaN if the column has one). numpy reduces an
+    (N, 3) array along axis 0 with an inner loop of 3: viewed as rows of 3 * W values (W rows
+    each) it runs over long contiguous rows, then the W column groups are folded."""
+    n = len(a)
+    w = 256
+    body = n - n % w
+    mn = np.full(3, np.inf)
+    mx = np.full(3, -np.inf)
+    if body:
+        b = np.ascontiguousarray(a[:body]).reshape(-1, 3 * w)
+        mn = b.min(axis=0).reshape(w, 3).min(axis=0)
+        mx = b.max(axis=0).reshape(w, 3).max(axis=0)
+    if body < n:
+        mn = np.minimum(mn, a[body:].min(axis=0))
+        mx = np.maximum(mx, a[body:].max(axis=0))
+    return mn, mx
+
+
 def check_travel(moves: Moves, machine: Machine) -> None:
     """Raise InputError naming the first move that leaves the machine's travel, and its source."""
     if not len(moves):
@@ -306,6 +378,14 @@ def check_travel(moves: Moves, machine: Machine) -> None:
     lo = np.array([a.travel_mm[0] for a in machine.axes])
     hi = np.array([a.travel_mm[1] for a in machine.axes])
     eps = 1e-9
+    # the bounds of every column first (NaN and inf fail them too); rows only when they fail
+    ok = True
+    for a in (moves.start, moves.end):
+        mn, mx = _column_bounds(a)
+        ok = ok and bool(np.isfinite(mn).all() and np.isfinite(mx).all()
+                         and (mn >= lo - eps).all() and (mx <= hi + eps).all())
+    if ok:
+        return
     pts = np.stack([moves.start, moves.end], 1)  # (N, 2, 3)
     bad = ((pts < lo - eps) | (pts > hi + eps) | ~np.isfinite(pts)).any(axis=(1, 2))
     if not bad.any():

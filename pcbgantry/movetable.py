@@ -54,6 +54,9 @@ class Moves:
 
     def take(self, index: np.ndarray) -> "Moves":
         """The rows at ``index`` (a boolean mask or integer array), sharing ``sources``."""
+        if isinstance(index, np.ndarray) and index.dtype == bool and index.shape == (len(self),):
+            # a mask as the row numbers: numpy gathers (N, 3) rows by number 3x faster
+            index = np.flatnonzero(index)
         return Moves(self.start[index], self.end[index], self.kind[index], self.feed[index],
                      self.source[index], self.arc_radius[index], self.dwell[index], self.sources)
 
@@ -62,6 +65,10 @@ class Moves:
         parts = [p for p in parts if len(p)]
         if not parts:
             return Moves()
+        if len(parts) == 1:  # nothing to join: the same columns (no copy of a large table)
+            p = parts[0]
+            return Moves(p.start, p.end, p.kind.astype(np.int8, copy=False), p.feed,
+                         p.source.astype(np.int32, copy=False), p.arc_radius, p.dwell, list(p.sources))
         sources: list[str] = []
         src = []
         for p in parts:

@@ -261,3 +261,27 @@ def test_importing_order_does_not_import_scipy():
                        check=True)
     assert r.stdout.strip() == "[]"
     assert "scipy" not in r.stderr
+
+
+@pytest.mark.parametrize("k", [1, 4, 10, 17])
+def test_near_ties_in_the_lowest_bits(mode, k):
+    """Candidates whose squared distances differ only in their last bits (where the sort keys
+    keep the column) or not at all, at every place of the k: still (distance, index) exactly."""
+    rng = np.random.default_rng(k)
+    centres = np.stack(np.meshgrid(np.arange(12.0) * 10, np.arange(12.0) * 10), -1).reshape(-1, 2)
+    r = 1.0 + np.arange(6) * 2.0 ** -52  # radii one ulp apart
+    offs = np.concatenate([np.c_[r, 0 * r], np.c_[0 * r, r], np.c_[-r, 0 * r], np.c_[0 * r, -r],
+                           np.c_[r, r] * rng.choice([1.0, 1.0 + 2.0 ** -52], (6, 1))])
+    pts = (centres[:, None, :] + offs[None]).reshape(-1, 2)
+    pts = pts[rng.permutation(len(pts))]
+    for q in (centres, pts[:500], None):
+        d, i = knn(pts, k, q)
+        bd, bi = brute(pts, pts if q is None else q, k)
+        np.testing.assert_array_equal(i, bi)
+        np.testing.assert_array_equal(d, bd)
+    d, i = knn(pts, k, centres, exact=False)  # k nearest (of those tied at the k-th, any), any order
+    bd, _ = brute(pts, centres, k)
+    np.testing.assert_array_equal(np.sort(d, axis=1), bd)
+    assert all(len(set(row)) == k for row in i.tolist())
+    dx, dy = pts[i, 0] - centres[:, None, 0], pts[i, 1] - centres[:, None, 1]
+    np.testing.assert_array_equal(np.sqrt(dx * dx + dy * dy), d)

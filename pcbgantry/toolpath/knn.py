@@ -15,17 +15,19 @@ holds about ``k / 2`` points (a long thin cloud or collinear points get no more 
 their length than that allows); the points are sorted by cell (row-major), so the cells of one
 row of a block are one contiguous range. Queries in the same cell share their candidates: the
 block of cells around it (3 x 3 first), gathered for all cells at once with repeat/cumsum, one
-padded distance matrix per chunk of cells with similar candidate counts; per row the k-th value
-by ``partition``, the k smallest by (distance, index) with ``lexsort``. A query whose k-th
-distance is not below the block's clearance (distance from the query to the nearest block side
-that is not the grid's edge: no point outside the block can be nearer) or that found fewer than k
-candidates goes again with a block wide enough for that distance. A few queries, or few points:
-all distances at once. Strongly clustered points (many in one cell, e.g. a dense heap and one
-far outlier, which sizes the cells) would make the candidate counts explode: past a budget of
-candidates per query the remaining queries go to scipy's cKDTree, imported only then, so the
-cost stays n log n (ties are then re-ordered by index, and points tied at the k-th distance
-fetched with a ball query, within a budget; past it, heaps of coincident points, cKDTree's choice
-of them stands).
+padded distance matrix per chunk of cells with similar candidate counts; per row one integer
+sort of keys made of the distance's bits with the column in the lowest ones, which orders the
+row by distance wherever no two of its k + 1 nearest share their upper bits (ties and near ties
+are ordered by (distance, index) with ``lexsort``, those at the k-th place among all the row's
+candidates). A query whose k-th distance is not below the block's clearance (distance from the
+query to the nearest block side that is not the grid's edge: no point outside the block can be
+nearer) or that found fewer than k candidates goes again with a block wide enough for that
+distance. A few queries, or few points: all distances at once. Strongly clustered points (many
+in one cell, e.g. a dense heap and one far outlier, which sizes the cells) would make the
+candidate counts explode: past a budget of candidates per query the remaining queries go to
+scipy's cKDTree, imported only then, so the cost stays n log n (ties are then re-ordered by
+index, and points tied at the k-th distance fetched with a ball query, within a budget; past
+it, heaps of coincident points, cKDTree's choice of them stands).
 
 ``NearestAlive`` answers the other question a greedy tour asks: the nearest point to one query
 among those still alive in a mask the caller updates in place (see there).
@@ -43,6 +45,7 @@ CHUNK = 1 << 17  # candidates handled at once (memory: a few arrays of this many
 CELL_K = 0.5  # points per grid cell, times k
 BRUTE_MAX = 1 << 16  # up to this many distances: no grid
 BRUTE_QUERIES = 4  # ... nor for this few queries
+SORT_MAX = 1024  # rows of up to this many candidates are sorted whole; longer ones partitioned
 
 
 class _Grid:
@@ -51,8 +54,9 @@ class _Grid:
     def __init__(self, xy: np.ndarray, per_cell: float):
         n = len(xy)
         self.n = n
-        lo = xy.min(axis=0) if n else np.zeros(2)
-        hi = xy.max(axis=0) if n else np.zeros(2)
+        # (column by column: numpy reduces an (n, 2) array along axis 0 many times slower)
+        lo = np.array([xy[:, 0].min(), xy[:, 1].min()]) if n else np.zeros(2)
+        hi = np.array([xy[:, 0].max(), xy[:, 1].max()]) if n else np.zeros(2)
         w, hg = float(hi[0] - lo[0]), float(hi[1] - lo[1])
         c = max(float(per_cell), 1.0)
         # square cells for the area; a long thin cloud (or collinear points) gets no more cells
@@ -120,17 +124,56 @@ def _segments(s: np.ndarray, ln: np.ndarray) -> np.ndarray:
 def _topk_rows(d2: np.ndarray, ids, k: int, exact: bool = True):
     """Row-wise k smallest of ``d2`` (nq, W): their d2 and point indices, (nq, k).
 
-    ``ids(rows, cols)`` gives the point indices at those matrix positions (only the selected ones
-    are gathered). ``exact``: in (d2, index) order, ties by index, also at the k-th place; else
-    in no particular order and any of the values tied with the k-th."""
+    ``ids(f)`` gives the point indices at flat positions ``f`` (row * W + column) of ``d2`` (only
+    the selected ones are gathered). ``exact``: in (d2, index) order, ties by index, also at the
+    k-th place; else in no particular order and any of the values tied with the k-th."""
     nq, w = d2.shape
+    base = np.arange(0, nq * w, w)[:, None]  # flat position of each row's first column
     if not exact:
         if w > k:
-            c = np.argpartition(d2, k - 1, axis=1)[:, :k]
+            f = np.argpartition(d2, k - 1, axis=1)[:, :k] + base
         else:
-            c = np.broadcast_to(np.arange(w), (nq, w))
-        r = np.broadcast_to(np.arange(nq)[:, None], c.shape)
-        return d2[r, c], ids(r, c)
+            f = np.arange(w) + base
+        return np.take(d2, f), ids(f)
+    if k < w <= SORT_MAX:
+        # Sort keys: the bits of d2 (non-negative: they order as integers) with the lowest ones
+        # replaced by the column, so one integer sort per row orders by (about d2, column). Where
+        # the k-th and (k+1)-th keys differ in their d2 bits, the first k are exactly the k
+        # nearest, and in (d2, index) order unless two of them share their d2 bits (ties, near
+        # ties): those rows get their k ordered exactly; rows tied at the k-th place (a few in a
+        # hundred even on a grid) go the exact way, by all their candidates.
+        s = max(int(w - 1).bit_length(), 1)
+        key = d2.view(np.int64) & ~np.int64((1 << s) - 1)
+        key |= np.arange(w, dtype=np.int64)
+        key.sort(axis=1)
+        top = key[:, :k + 1]
+        hi = top >> s
+        eq = hi[:, 1:] == hi[:, :-1]
+        at_k = np.flatnonzero(eq[:, k - 1])
+        if len(at_k) * 4 < nq:
+            f = top[:, :k] & ((1 << s) - 1)
+            f += base
+            out_d, out_i = np.take(d2, f), ids(f)
+            inner = np.flatnonzero(eq[:, :k - 1].any(axis=1))
+            if len(inner):
+                td, ti = out_d[inner], out_i[inner]
+                o = np.lexsort((ti, td), axis=1)
+                out_d[inner] = np.take_along_axis(td, o, axis=1)
+                out_i[inner] = np.take_along_axis(ti, o, axis=1)
+            if len(at_k):
+                g = at_k[:, None] * w + np.arange(w)  # all their candidates, by (d2, index)
+                td, ti = np.take(d2, g), ids(g)
+                o = np.lexsort((ti, td), axis=1)[:, :k]
+                out_d[at_k] = np.take_along_axis(td, o, axis=1)
+                out_i[at_k] = np.take_along_axis(ti, o, axis=1)
+            return out_d, out_i
+    return _topk_exact(d2, ids, k)
+
+
+def _topk_exact(d2: np.ndarray, ids, k: int):
+    """``_topk_rows`` exact, for rows with ties: the k-th value by partition, ties at it ordered
+    by index among all the row's candidates."""
+    nq, w = d2.shape
     if w > k:
         kth = np.partition(d2, k - 1, axis=1)[:, k - 1:k]
         f = np.flatnonzero(d2 <= kth)
@@ -139,17 +182,14 @@ def _topk_rows(d2: np.ndarray, ids, k: int, exact: bool = True):
         plain = n_le == k
         if not plain.all():
             f = f[plain[r]]
-            r = f // w
         rows = np.flatnonzero(plain)
-        c = (f - r * w).reshape(-1, k)
-        r = r.reshape(-1, k)
-        sd = d2.ravel()[f].reshape(-1, k)
+        f = f.reshape(-1, k)
+        sd = d2.ravel()[f]
     else:
         rows = np.arange(nq)
-        r = np.broadcast_to(rows[:, None], (nq, w))
-        c = np.broadcast_to(np.arange(w), (nq, w))
+        f = np.arange(nq * w).reshape(nq, w)
         sd = d2
-    si = ids(r, c)
+    si = ids(f)
     o = np.lexsort((si, sd), axis=1)
     if len(rows) == nq:
         return np.take_along_axis(sd, o, axis=1), np.take_along_axis(si, o, axis=1)
@@ -159,8 +199,7 @@ def _topk_rows(d2: np.ndarray, ids, k: int, exact: bool = True):
     out_i[rows] = np.take_along_axis(si, o, axis=1)
     # values tied with the k-th: order those rows' candidates fully, ties by index
     tied = np.flatnonzero(~plain)
-    cc = np.broadcast_to(np.arange(w), (len(tied), w))
-    rd, ri = d2[tied], ids(np.broadcast_to(tied[:, None], (len(tied), w)), cc)
+    rd, ri = d2[tied], ids(tied[:, None] * w + np.arange(w))
     o = np.lexsort((ri, rd), axis=1)[:, :k]
     out_d[tied] = np.take_along_axis(rd, o, axis=1)
     out_i[tied] = np.take_along_axis(ri, o, axis=1)
@@ -190,12 +229,11 @@ def knn(points, k: int, queries=None, *, exact: bool = True, budget_per_query: f
     if m * n <= BRUTE_MAX or m <= BRUTE_QUERIES:
         # few queries (e.g. one start point) or few points: all distances, in slices of queries
         step = max(1, BRUTE_MAX // n)
-        ids = np.arange(n)
         for a in range(0, m, step):
             q = qs[a:a + step]
             dx = pts[:, 0] - q[:, :1]
             dy = pts[:, 1] - q[:, 1:]
-            sd, si = _topk_rows(dx * dx + dy * dy, lambda rr, cc: ids[cc], kk, exact)
+            sd, si = _topk_rows(dx * dx + dy * dy, lambda f: f % n, kk, exact)
             dist[a:a + step, :kk], idx[a:a + step, :kk] = sd, si
         np.sqrt(dist, out=dist)
         return dist, idx
@@ -250,8 +288,8 @@ def knn(points, k: int, queries=None, *, exact: bool = True, budget_per_query: f
             rowg = np.repeat(np.arange(len(gs)), c)
             col = np.arange(len(pos)) - np.repeat(np.cumsum(c) - c, c)
             P = np.full((len(gs), w), g.n, dtype=np.int64)
-            P[rowg, col] = pos
-            CX, CY = sx[P], sy[P]
+            P.ravel()[rowg * w + col] = pos
+            CX, CY = np.take(sx, P), np.take(sy, P)
             # the queries of these groups, in slices of about CHUNK distances (a crowded cell)
             qi_all = _segments(qfirst[gs], nq_u[gs])  # positions in tq
             rq_all = np.repeat(np.arange(len(gs)), nq_u[gs])
@@ -260,14 +298,15 @@ def knn(points, k: int, queries=None, *, exact: bool = True, budget_per_query: f
             for u in range(0, len(qi_all), step):
                 qi, rq = qi_all[u:u + step], rq_all[u:u + step]
                 gq = tq[qi]
-                d2 = CX[rq]
+                d2 = np.take(CX, rq, axis=0)
                 d2 -= qx[gq][:, None]
                 d2 *= d2
-                dy = CY[rq]
+                dy = np.take(CY, rq, axis=0)
                 dy -= qy[gq][:, None]
                 dy *= dy
                 d2 += dy
-                sd, si = _topk_rows(d2, lambda rr, cc: sid[P[rq[rr], cc]], kc, exact)
+                Pq = np.take(P, rq, axis=0).ravel()  # the candidates' sorted positions, as d2
+                sd, si = _topk_rows(d2, lambda f: np.take(sid, np.take(Pq, f)), kc, exact)
                 dist[gq, :kc] = sd
                 idx[gq, :kc] = si
                 if kc == kk:

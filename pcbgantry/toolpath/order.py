@@ -18,13 +18,15 @@ best non-overlapping ones per round, until no move improves or the time budget i
 
 from __future__ import annotations
 
+import gc
 import time
 from array import array
 from bisect import bisect_right
+from operator import attrgetter
 
 import numpy as np
 
-from .knn import NearestAlive, knn
+from .knn import NearestAlive, _segments, knn
 from .paths import Path
 
 
@@ -35,7 +37,7 @@ class _Flat:
     def __init__(self, paths: list[Path]):
         cs = [p.coords for p in paths]
         self.n = np.fromiter(map(len, cs), dtype=np.int64, count=len(cs))
-        self.off = np.r_[0, np.cumsum(self.n)[:-1]].astype(np.int64)
+        self.off = np.cumsum(self.n) - self.n
         xy = None
         try:  # the usual case, (n, 2) float arrays: one concatenation
             xy = np.concatenate(cs) if cs else np.zeros((0, 2))
@@ -46,10 +48,11 @@ class _Flat:
             self.n = np.fromiter(map(len, cs), dtype=np.int64, count=len(cs))
             self.off = np.r_[0, np.cumsum(self.n)[:-1]].astype(np.int64)
             xy = np.concatenate(cs) if cs else np.zeros((0, 2))
-        self.xy = np.asarray(xy, dtype=float)
-        self.loop = np.fromiter((p.closed for p in paths), dtype=bool, count=len(paths)) & (self.n > 2)
-        self.entry = self.xy[self.off]
-        self.exit = self.xy[self.off + self.n - 1]
+        self.xy = np.ascontiguousarray(xy, dtype=float)
+        self.loop = np.fromiter(map(attrgetter("closed"), paths), dtype=bool, count=len(paths)) & (self.n > 2)
+        # (np.take gathers rows of an (n, 2) array several times faster than fancy indexing)
+        self.entry = np.take(self.xy, self.off, axis=0)
+        self.exit = np.take(self.xy, self.off + self.n - 1, axis=0)
         self.m = self.n - (self.loop & np.all(self.entry == self.exit, axis=1))
 
 
@@ -85,9 +88,13 @@ def _entry_points(f: _Flat):
     if f.loop.any():
         li = np.flatnonzero(f.loop)
         m = f.m[li]
-        dx, dy = np.diff(f.xy[:, 0]), np.diff(f.xy[:, 1])
-        seg = np.sqrt(dx * dx + dy * dy)
-        cs = np.r_[0.0, np.cumsum(seg)]
+        d = f.xy[1:] - f.xy[:-1]
+        d *= d
+        cs = np.empty(len(d) + 1)
+        cs[0] = 0.0
+        seg = np.add(d[:, 0], d[:, 1], out=cs[1:])
+        np.sqrt(seg, out=seg)
+        np.cumsum(seg, out=seg)  # (in place: each sum reads its own element before the write)
         perim = cs[f.off[li] + f.n[li] - 1] - cs[f.off[li]]
         s = np.clip(np.ceil(perim / LOOP_SAMPLE_MM - 1e-9).astype(np.int64), 1, LOOP_SAMPLES)
         counts[li] = np.minimum(s, m)
@@ -103,15 +110,15 @@ def _entry_points(f: _Flat):
         c = counts[o]
         vert[lp] = np.where(c > 1, (j[lp] * (f.m[o] - 1)) // np.maximum(c - 1, 1), 0)
     idx = f.off[owner] + np.where(far, f.n[owner] - 1, vert)
-    return f.xy[idx], owner, vert, first, first + counts
+    return np.take(f.xy, idx, axis=0), owner, vert, first, first + counts
 
 
-def _dist(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    """Lengths of the vectors (dx, dy), in place in dx."""
+def _dist(dx: np.ndarray, dy: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Lengths of the vectors (dx, dy), in place in dx (or in ``out``)."""
     dx *= dx
     dy *= dy
     dx += dy
-    return np.sqrt(dx, out=dx)
+    return np.sqrt(dx, out=dx if out is None else out)
 
 
 def _neighbour_lists(xy, owner, first, last, k_list: int = 8) -> np.ndarray:
@@ -185,13 +192,17 @@ def _end_neighbours(nb_pts, a_pt, b_pt, n_pts, ends, k):
     end_b[b_pt] = 2 * np.arange(n) + 1
     pt = np.empty(2 * n, dtype=np.int64)
     pt[0::2], pt[1::2] = a_pt, b_pt
-    near = nb_pts[pt]
-    ea, eb = end_a[near], end_b[near]
+    near = np.take(nb_pts, pt, axis=0)
+    ea, eb = np.take(end_a, near), np.take(end_b, near)
     is_a = ea < sentinel
-    nb = np.where(is_a, ea, eb)
-    second = np.where(is_a, eb, sentinel)  # the B of an entry point that is also an A
-    if (second < sentinel).any():
-        nb = np.concatenate([nb, second], axis=1)
+    both = is_a & (eb < sentinel)  # an entry point that is its path's A and B
+    if both.any():  # then its B comes too, in a second block of columns
+        kl = near.shape[1]
+        nb = np.empty((2 * n, 2 * kl), dtype=np.int64)
+        np.copyto(nb[:, :kl], np.where(is_a, ea, eb))
+        np.copyto(nb[:, kl:], np.where(both, eb, sentinel))
+    else:
+        nb = np.where(is_a, ea, eb)
     k = min(k, 2 * n)
     if nb.shape[1] < k:
         nb = np.concatenate([nb, np.full((2 * n, k - nb.shape[1]), sentinel)], axis=1)
@@ -218,7 +229,6 @@ def _two_opt(A, B, order, flip, nb, nb0, deadline, max_rounds):
         return rounds, moves
     kq = nb.shape[1]
     pid = np.arange(n)  # path ids are the initial positions - 1
-    q, e = nb // 2, nb % 2  # path id (n: none) and end (0 = A, 1 = B) of each neighbour
     path_at = np.r_[-1, pid]  # position -> path id
     rev = np.zeros(n, dtype=bool)  # path id -> currently reversed against its initial direction
     while rounds < max_rounds and (rounds == 0 or time.process_time() < deadline):
@@ -230,16 +240,22 @@ def _two_opt(A, B, order, flip, nb, nb0, deadline, max_rounds):
         ex_end = np.r_[(~rev).astype(np.int64), 2]
         rows_b = 2 * path_at[1:] + ex_end[path_at[1:]]
         rows_a = 2 * path_at[1:] + 1 - ex_end[path_at[1:]]
+        # which ends (end id 2 * path + 0/1) are now exits, which entries (the none id 2n: neither)
+        is_exit = np.zeros(2 * n + 1, dtype=bool)
+        is_exit[rows_b] = True
+        is_entry = np.zeros(2 * n + 1, dtype=bool)
+        is_entry[rows_a] = True
         # B-B: exit of position i near exit of position j
-        qb = q[rows_b]
-        m = e[rows_b] == ex_end[qb]
-        ib = np.repeat(np.arange(1, n + 1), kq)[m.ravel()]
-        jb = pos[qb[m]]
+        # (np.take and np.compress: several times faster than fancy and boolean indexing here)
+        nbb = np.take(nb, rows_b, axis=0).ravel()
+        m = np.take(is_exit, nbb)
+        ib = np.flatnonzero(m) // kq + 1
+        jb = np.take(pos, np.compress(m, nbb) >> 1)
         # A-A: entry of position i+1 near entry of position j+1
-        qa = q[rows_a]
-        m = e[rows_a] == 1 - ex_end[qa]
-        ia = np.repeat(np.arange(0, n), kq)[m.ravel()]
-        ja = pos[qa[m]] - 1
+        nba = np.take(nb, rows_a, axis=0).ravel()
+        m = np.take(is_entry, nba)
+        ia = np.flatnonzero(m) // kq
+        ja = np.take(pos, np.compress(m, nba) >> 1) - 1
         # the start's exit near exits; and reversing the whole tail from any position
         m0 = (nb0 % 2) == ex_end[nb0 // 2]
         j0 = pos[nb0[m0] // 2]
@@ -247,15 +263,22 @@ def _two_opt(A, B, order, flip, nb, nb0, deadline, max_rounds):
         c1 = np.concatenate([jb, ja, j0, np.full(n, n)])
         i, j = np.minimum(c0, c1), np.maximum(c0, c1)
         keep = j > i
-        i, j = i[keep], j[keep]
-        ax, ay, bx, by = A[:, 0], A[:, 1], B[:, 0], B[:, 1]
+        i, j = np.compress(keep, i), np.compress(keep, j)
+        ax, ay, bx, by = A[:, 0].copy(), A[:, 1].copy(), B[:, 0].copy(), B[:, 1].copy()
+        # the tour's edges B_i -> A_i+1 (none after the last position): the old lengths
+        edge = np.zeros(n + 1)
+        _dist(bx[:-1] - ax[1:], by[:-1] - ay[1:], out=edge[:-1])
         i1 = i + 1
         jn = np.minimum(j + 1, n)
         inner = j < n
-        old = _dist(bx[i] - ax[i1], by[i] - ay[i1])
-        old += np.where(inner, _dist(bx[j] - ax[jn], by[j] - ay[jn]), 0.0)
-        new = _dist(bx[i] - bx[j], by[i] - by[j])
-        new += np.where(inner, _dist(ax[i1] - ax[jn], ay[i1] - ay[jn]), 0.0)
+        bxi, byi = np.take(bx, i), np.take(by, i)
+        axi, ayi = np.take(ax, i1), np.take(ay, i1)
+        bxj, byj = np.take(bx, j), np.take(by, j)
+        axj, ayj = np.take(ax, jn), np.take(ay, jn)
+        old = np.take(edge, i)
+        old += np.take(edge, j)
+        new = _dist(bxi - bxj, byi - byj)
+        new += np.where(inner, _dist(axi - axj, ayi - ayj), 0.0)
         gain = old - new
         good = np.flatnonzero(gain > 1e-9)
         if len(good) == 0:
@@ -264,21 +287,30 @@ def _two_opt(A, B, order, flip, nb, nb0, deadline, max_rounds):
         # best first, skipping moves whose positions a..b+1 meet those of one already taken:
         # the taken ranges are disjoint, kept sorted by start (lo) with their ends (hi)
         lo, hi = [], []
-        applied = 0
         for a, b in zip(i[good].tolist(), j[good].tolist()):
             t = bisect_right(lo, b + 1)
             if t and hi[t - 1] >= a:
                 continue
             lo.insert(t, a)
             hi.insert(t, b + 1)
-            s = slice(a + 1, b + 1)
-            A[s], B[s] = B[s][::-1].copy(), A[s][::-1].copy()
-            order[s] = order[s][::-1].copy()
-            flip[s] = ~flip[s][::-1]
-            path_at[s] = path_at[s][::-1].copy()
-            rev[path_at[s]] = ~rev[path_at[s]]
-            applied += 1
-        moves += applied
+        # each move taken reverses positions a+1..b; the ranges are disjoint, so the reversals
+        # commute: one permutation of the positions does them all (position p of a range takes
+        # what was at a + 1 + b - p, its ends swapped, its direction flipped)
+        a = np.array(lo, dtype=np.int64) + 1
+        b1 = np.array(hi, dtype=np.int64)
+        at = _segments(a, b1 - a)
+        perm = np.arange(n + 1)
+        perm[at] = np.repeat(a + b1 - 1, b1 - a) - at
+        turned = np.zeros(n + 1, dtype=bool)
+        turned[at] = True
+        Ap, Bp = np.take(A, perm, axis=0), np.take(B, perm, axis=0)
+        A[:] = np.where(turned[:, None], Bp, Ap)
+        B[:] = np.where(turned[:, None], Ap, Bp)
+        order[:] = order[perm]
+        flip[:] = flip[perm] ^ turned
+        path_at[:] = path_at[perm]
+        rev[path_at[at]] ^= True
+        moves += len(lo)
     return rounds, moves
 
 
@@ -289,6 +321,19 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
     stats: travel_before_mm (input order and direction), travel_nn_mm, travel_after_mm, n_paths,
     two_opt_rounds, two_opt_moves, time_s. The result is never longer than the input order.
     """
+    # No garbage collector passes meanwhile: the greedy pass's cell lists and the output's path
+    # copies are tens of thousands of small objects, none in a cycle, and every pass they set
+    # off walks all the objects the process holds (on a large board a tenth of the time).
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        return _order_paths(paths, start_xy, time_budget_s, neighbours, max_rounds)
+    finally:
+        if was:
+            gc.enable()
+
+
+def _order_paths(paths, start_xy, time_budget_s, neighbours, max_rounds):
     t0, cpu0 = time.perf_counter(), time.process_time()
     n = len(paths)
     start = np.asarray(start_xy, dtype=float).reshape(2)
@@ -338,7 +383,8 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
         cnt = f.m[ps]
         base = np.r_[0, np.cumsum(cnt)[:-1]]
         gi = np.arange(int(cnt.sum())) + np.repeat(f.off[ps] - base, cnt)  # the loops' vertices
-        px, py = f.xy[gi, 0], f.xy[gi, 1]
+        pxy = np.take(f.xy, gi, axis=0)
+        px, py = pxy[:, 0].copy(), pxy[:, 1].copy()
         cost = _dist(px - np.repeat(B[sel - 1, 0], cnt), py - np.repeat(B[sel - 1, 1], cnt))
         nxt = np.minimum(sel + 1, n)
         to_next = _dist(px - np.repeat(A[nxt, 0], cnt), py - np.repeat(A[nxt, 1], cnt))
@@ -361,22 +407,26 @@ def order_paths(paths: list[Path], start_xy=(0.0, 0.0), *, time_budget_s: float 
         # a loop not rotated and with its closing vertex); the others get new coordinates, as
         # indices into the flat array, gathered at once
         same = np.where(lp, (rot_of[ps] == 0) & (f.n[ps] == f.m[ps] + 1), ~fl)
-        out = [paths[p] for p in ps.tolist()]
+        out = list(map(paths.__getitem__, ps.tolist()))
         ch = np.flatnonzero(~same)
         if len(ch):
             pc, lc = ps[ch], lp[ch]
             mc = f.m[pc]
             ln = np.where(lc, mc + 1, f.n[pc])  # a loop gets its closing vertex back
-            base = np.r_[0, np.cumsum(ln)[:-1]]
-            k = np.arange(int(ln.sum())) - np.repeat(base, ln)  # rank of the vertex written
-            # vertex index = first + step * k: a reversed path from its last vertex back, a
-            # loop from its entry vertex on, wrapping past its last distinct one
+            stops = np.cumsum(ln)
+            # vertex index = first + step * k (k: rank of the vertex written): a reversed path
+            # from its last vertex back, a loop from its entry vertex on, wrapping past its last
+            # distinct one
+            step = np.where(lc, 1, -1)
             first_v = f.off[pc] + np.where(lc, rot_of[pc], f.n[pc] - 1)
-            idx = np.repeat(first_v, ln) + np.where(np.repeat(lc, ln), k, -k)
-            wrap = np.repeat(np.where(lc, f.off[pc] + mc, np.iinfo(np.int64).max), ln)
-            idx -= np.where(idx >= wrap, np.repeat(mc, ln), 0)
-            big = f.xy[idx]
-            stops = np.cumsum(ln).tolist()
+            idx = np.arange(int(stops[-1]))
+            idx *= np.repeat(step, ln)
+            idx += np.repeat(first_v - step * (stops - ln), ln)
+            if lc.any():
+                wrap = idx >= np.repeat(np.where(lc, f.off[pc] + mc, np.iinfo(np.int64).max), ln)
+                idx -= np.repeat(mc, ln) * wrap
+            big = np.take(f.xy, idx, axis=0)
+            stops = stops.tolist()
             new = object.__new__
             for t, a, b in zip(ch.tolist(), [0] + stops[:-1], stops):
                 p = out[t]  # a copy (every field), new coordinates: cheaper than dataclasses.replace
