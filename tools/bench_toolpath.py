@@ -2,12 +2,16 @@
 
     python tools/bench_toolpath.py [GERBER] [--traces 20000] [--pen 0.2]
     python tools/bench_toolpath.py --order FILE... [--reps 5]
+    python tools/bench_toolpath.py --print [GERBER...] [--traces 20000] [--reps 5]
 
 Prints wall and CPU seconds per stage (CPU is the fairer figure on a shared machine), coverage
 and spill, and travel before/after ordering. ``--order`` times only the ordering, of the very
 paths ``pcbgantry plan`` orders for FILE (run once on a machine of 1000 mm travel, as
 bench_plan.py does) with the plan's 2-opt budget, split into its stages, with the entry-point
-neighbour query against scipy's cKDTree for comparison.
+neighbour query against scipy's cKDTree for comparison. ``--print`` times only ``print_paths``
+and its coverage estimate (medians of ``--reps`` runs, split by print_paths' own stage timing)
+on GERBER (default chibi) and on bench_plan.py's synthetic board of ``--traces`` traces, read
+from Gerber as ``pcbgantry plan`` reads it (its dark union not computed).
 """
 
 from __future__ import annotations
@@ -63,7 +67,7 @@ def bench(layer: Layer, pen: float, tool: float) -> dict:
     out["print_with_raster_coverage_s"] = (round(w, 3), round(c, 3))
     from pcbgantry.toolpath.printing import measure_coverage
 
-    cov, w, c = timed(measure_coverage, layer.dark, tp.paths, pen)
+    cov, w, c = timed(measure_coverage, layer.dark_runs, tp.paths, pen)
     out["coverage_raster"] = {k: cov[k] for k in ("coverage", "spill_fraction", "spill_mm2", "copper_mm2")}
     out["coverage_raster_s"] = (round(w, 3), round(c, 3))
     iso, w, c = timed(isolation_paths, layer, tool)
@@ -130,6 +134,38 @@ def bench_order(files: list[str], reps: int) -> None:
         print(json.dumps(out, indent=1))
 
 
+def bench_print(files: list[str], n_traces: int, pen: float, reps: int) -> None:
+    import tempfile
+
+    import bench_plan
+    from pcbgantry.board.gerber import read_gerber
+
+    import matplotlib.backends.backend_agg  # noqa: F401 - imported before the timings, as plan's worker does it
+
+    files = list(files)
+    if n_traces:
+        tmp = FsPath(tempfile.mkdtemp()) / f"synthetic-{n_traces}.gbr"
+        bench_plan.synthetic_gerber(tmp, n_traces)
+        files.append(str(tmp))
+    for f in files:
+        layer = read_gerber(f)
+        runs = []
+        for _ in range(reps):
+            tp, w, c = timed(print_paths, layer, pen, defer_coverage=True)
+            m, mw, mc = timed(tp.measure)
+            runs.append((w, c, mw, mc, tp.stats["timing"]))
+        med = lambda i: round(float(np.median([r[i] for r in runs])), 3)  # noqa: E731
+        stages = {k: round(float(np.median([r[4][k] for r in runs])), 3) for k in runs[0][4]}
+        out = {"file": os.path.basename(f), "print_wall_s": med(0), "print_cpu_s": med(1),
+               "coverage_wall_s": med(2), "coverage_cpu_s": med(3), "stages_wall_s": stages,
+               "print_cpu_s_all": [round(r[1], 3) for r in runs],
+               "load_avg_1min": round(os.getloadavg()[0], 2)}
+        out.update({k: tp.stats[k] for k in ("n_paths", "n_trace_paths", "n_fill_paths", "print_length_mm",
+                                             "n_narrow_skipped")})
+        out.update({k: m[k] for k in ("coverage", "spill_fraction", "raster_mm")})
+        print(json.dumps(out, indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("gerber", nargs="*", default=[str(CHIBI)])
@@ -138,7 +174,11 @@ def main() -> None:
     ap.add_argument("--tool", type=float, default=0.2)
     ap.add_argument("--order", action="store_true", help="time the ordering of the plan's paths only")
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--print", action="store_true", help="time print_paths and its coverage estimate only")
     args = ap.parse_args()
+    if args.print:
+        bench_print(args.gerber, args.traces, args.pen, args.reps)
+        return
     if args.order:
         bench_order(args.gerber, args.reps)
         return

@@ -57,7 +57,8 @@ def total_length(paths: list[Path]) -> float:
     if not c:
         return 0.0
     xy = np.concatenate(c)
-    d = np.hypot(*np.diff(xy, axis=0).T)
+    d = np.diff(xy, axis=0)
+    d = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # (np.hypot is several times slower)
     # drop the jumps between one path's end and the next path's start
     ends = np.cumsum([len(a) for a in c])[:-1] - 1
     d[ends] = 0.0
@@ -94,18 +95,23 @@ def paths_from_lines(lines, op: str, sources, closed: bool | None = None) -> lis
     if len(lines) == 0:
         return []
     xy, idx = shapely.get_coordinates(lines, return_index=True)
+    if len(xy) == 0:
+        return []
     counts = np.bincount(idx, minlength=len(lines))
-    splits = np.split(xy, np.cumsum(counts)[:-1])
+    ends = np.cumsum(counts)
+    starts = ends - counts
     if closed is None:
-        first = xy[np.r_[0, np.cumsum(counts)[:-1]].clip(max=len(xy) - 1)]
-        last = xy[(np.cumsum(counts) - 1).clip(min=0)]
-        flags = (counts > 2) & np.all(first == last, axis=1)
+        x, y = xy[:, 0], xy[:, 1]
+        a, b = starts.clip(max=len(xy) - 1), (ends - 1).clip(min=0)
+        flags = (counts > 2) & (x[a] == x[b]) & (y[a] == y[b])
     else:
         flags = np.full(len(lines), closed)
     if isinstance(sources, str):
         sources = [sources] * len(lines)
+    # slices of one array (np.split costs several times more per piece)
     return [
-        Path(c, op, s, bool(f)) for c, s, f, n in zip(splits, sources, flags, counts) if n >= 2
+        Path(xy[s:e], op, src, f) for s, e, src, f in zip(starts.tolist(), ends.tolist(), sources, flags.tolist())
+        if e - s >= 2
     ]
 
 
