@@ -20,6 +20,11 @@ from .movetable import DWELL
 
 SPEED_FRACTION = 0.9  # where a move's speed is lowered, go to this fraction of the motors' top speed
 MAX_ROUNDS = 8
+# A lowered move's acceleration is capped this fraction below the motors' limit: the limit is a
+# model of the hardest instant, and the sampled verdict, which evaluates the profile itself, was
+# found up to 3e-5 above it (blinky's move 730 at torque ratio 1.0000265: a 1.5 mm move entering
+# at 99.8 percent of its peak speed).
+CAP_SLACK = 1e-4
 
 
 def plan_within_motors(moves, machine, margin: float, plan_kwargs: dict, plan=None):
@@ -51,7 +56,7 @@ def plan_within_motors(moves, machine, margin: float, plan_kwargs: dict, plan=No
         # Over the top speed there is no acceleration left: slow the move down first.
         feed[idx[too_fast]] = np.minimum(feed[idx[too_fast]], SPEED_FRACTION * v_motor[too_fast])
         hard = too_hard & ~too_fast
-        a_cap[idx[hard]] = np.minimum(a_cap[idx[hard]], a_motor[hard])
+        a_cap[idx[hard]] = np.minimum(a_cap[idx[hard]], a_motor[hard] * (1 - CAP_SLACK))
         lowered[idx[too_fast | hard]] = True
         m2 = moves.take(np.arange(n))
         m2.feed = feed
