@@ -547,7 +547,7 @@ def assert_same_features(path: str) -> None:
     assert np.array_equal(np.signbit(a.flash_points()), np.signbit(b.flash_points()))
     assert len(a.region_rings) == len(b.region_rings)
     for r, s in zip(a.region_rings, b.region_rings):
-        assert r.shape == s.shape and np.array_equal(r, s)
+        assert r.shape == s.shape and np.array_equal(r, s) and np.array_equal(np.signbit(r), np.signbit(s))
     assert len(a.apertures) == len(b.apertures)
     for x, y in zip(a.apertures, b.apertures):
         assert (x.width, x.round) == (y.width, y.round) and shapely.equals_exact(x.shape, y.shape, 0)
@@ -565,14 +565,23 @@ def test_fast_path_matches_gerbonara_on_pygerber_examples():
 
 
 def test_fast_path_reads_most_statements(monkeypatch):
-    """The fast path must not silently hand everything back to gerbonara."""
+    """The fast path must not silently hand everything back to gerbonara: statements read one
+    by one (``_fast_coord``) and in stretches of runs (``_fast_stretch``)."""
     cls = gmod._gerbonara_parser_class()
-    taken = []
-    orig = cls._fast_coord
+    taken, stretched = [], []
+    orig, orig_stretch = cls._fast_coord, cls._fast_stretch
+
+    def stretch(self, ctx, x, y, op, line, where, k):
+        end = orig_stretch(self, ctx, x, y, op, line, where, k)
+        stretched.append(end - k)
+        return end
+
     monkeypatch.setattr(cls, "_fast_coord", lambda self, *a: taken.append(orig(self, *a)) or taken[-1])
+    monkeypatch.setattr(cls, "_fast_stretch", stretch)
     layer = read_gerber(str(corpus_file("kicad-older/chibi_2024-F.Cu.gbr")))
     assert layer.n_draws + layer.n_flashes + layer.n_regions == 7373
-    assert sum(taken) >= 14000
+    assert sum(taken) + sum(stretched) >= 14000
+    assert sum(stretched) >= 10000  # most in runs
 
 
 FAST_SNIPPETS = {  # name: body, or (body, header)
@@ -820,3 +829,143 @@ def test_fast_path_matches_gerbonara_on_random_statements(tmp_path, stmts, heade
     step-and-repeat, errors): the fast path and gerbonara find the same, or fail the same."""
     body = "%ADD10C,0.1*%\n%ADD11R,0.2X0.3*%\n%ADD12C,0*%\nD10*\n" + "\n".join(stmts) + "\n"
     assert_same_features(write(tmp_path, body, header=header))
+
+
+# ------------------------------------------------------- runs of XnYnD0n read as arrays (issue 2)
+
+
+def test_run_statements_match_a_regex_split():
+    """``_run_statements`` (numpy on ASCII, a regex otherwise) against a plain regex split of
+    the same text: numbers, D codes, where each statement starts and ends, newlines."""
+    import re
+
+    rng = np.random.default_rng(5)
+    seps = ["\n", "", "\r\n", " ", "\t\n\n", "\x0b", "\x0c", "\x1c", "\xa0\n", "\u2028", "\n\x85"]
+    for trial in range(60):
+        n = int(rng.integers(1, 40))
+        parts = []
+        for _ in range(n):
+            x, y = (int(v) for v in rng.integers(-10**int(rng.integers(1, 16)), 10**15, 2))
+            sx = "+" if x >= 0 and rng.random() < 0.1 else ""
+            sy = "-" if y == 0 and rng.random() < 0.5 else ""
+            parts.append(f"X{sx}{x}Y{sy}{y}D0{int(rng.integers(1, 4))}*" + seps[int(rng.integers(len(seps)))])
+        blk = "".join(parts)
+        x, y, op, starts, ends, nl = gmod._run_statements(blk)
+        ref = list(re.finditer(r"X([+-]?\d+)Y([+-]?\d+)D0(\d)\*", blk))
+        assert x.tolist() == [int(m[1]) for m in ref] and y.tolist() == [int(m[2]) for m in ref]
+        assert op.tolist() == [int(m[3]) for m in ref]
+        assert starts.tolist() == [m.start() for m in ref] and ends.tolist() == [m.end() - 1 for m in ref]
+        assert nl.tolist() == [i for i, ch in enumerate(blk) if ch == "\n"]
+
+
+RUN_SNIPPETS = {  # runs of XnYnD0n around everything that changes what the fast path may read
+    "first coordinate in a run": "%ADD10C,0.2*%\nD10*\n" + "".join(f"X{k * 1000}Y{k * 500}D0{1 + k % 2}*\n" for k in range(40)),
+    "flashes, lines and jumps": "%ADD10C,0.2*%\nD10*\nX0Y0D02*\n" + "".join(
+        f"X{k * 1000}Y-{k * 700}D0{(1, 2, 3)[k % 3]}*\n" for k in range(60)),
+    "signs and zeros, no whitespace, CRLF": "%ADD10C,0.2*%\nD10*\nX-0Y-0D02*" + "".join(
+        f"X+{k}Y-0D01*" + ("\r\n" if k % 5 == 0 else "") for k in range(50)) + "\n",
+    "unicode whitespace": "%ADD10C,0.2*%\nD10*\nX0Y0D02*\n" + "".join(
+        f"X{k * 100}Y{k * 100}D01*" + ("\xa0\n", "\u2028", "\n\x1c", "\n")[k % 4] for k in range(40)),
+    "aperture set in the run's middle": "%ADD10C,0.2*%\n%ADD11R,0.5X0.3*%\nD10*\nX0Y0D02*\n" + "".join(
+        f"X{k * 100}Y0D01*\n" for k in range(30)) + "D11*\n" + "".join(f"X{k * 100}Y5000D03*\n" for k in range(30)),
+    "zero-size aperture and flashes": "%ADD12C,0*%\nD12*\nX0Y0D02*\n" + "".join(
+        f"X{k * 100}Y{k}D0{(1, 3)[k % 2]}*\n" for k in range(40)),
+    "no aperture yet": "X0Y0D02*\n" + "".join(f"X{k * 100}Y{k}D0{(2, 1, 3)[k % 3]}*\n" for k in range(40)),
+    "undefined aperture": "%ADD10C,0.2*%\nD10*\nD99*\nX0Y0D02*\n" + "".join(f"X{k * 100}Y0D0{(3, 1)[k % 2]}*\n" for k in range(40)),
+    "arc mode: D01 without I/J": "%ADD10C,0.2*%\nD10*\nG75*\nX0Y0D02*\nG02*\n" + "".join(
+        f"X{k * 100}Y{k * 50}D0{(1, 2)[k % 2]}*\n" for k in range(40)),
+    "arc by a fast statement, then a run in arc mode": "%ADD10C,0.2*%\nD10*\nG75*\nX0Y0D02*\nX100Y0D01*\n"
+        "G02X200Y100I0J100D01*\n" + "".join(f"X{k * 100}Y{k * 50}D0{(1, 1, 2)[k % 3]}*\n" for k in range(30)),
+    "region with contours": "%ADD10C,0.2*%\nD10*\nG01*\nG36*\nX0Y0D02*\n" + "".join(
+        f"X{(k % 7) * 1000}Y{(k // 7) * 300 + (k % 3) * 100}D0{(1, 1, 1, 1, 1, 1, 2)[k % 7]}*\n" for k in range(70))
+        + "G37*\nX0Y0D02*\n" + "".join(f"X{k * 100}Y0D01*\n" for k in range(20)),
+    "region in an arc mode": "%ADD10C,0.2*%\nD10*\nG75*\nG03*\nG36*\nX0Y0D02*\n" + "".join(
+        f"X{k * 100}Y{(k % 2) * 100}D01*\n" for k in range(20)) + "G37*\n",
+    "polarity changes between runs": "%ADD10C,0.2*%\n%ADD11C,1*%\nD11*\n" + "".join(
+        ("%LPC*%\n" if r % 2 else "%LPD*%\n") + "".join(f"X{k * 300}Y{r * 300}D0{(3, 2, 1)[k % 3]}*\n" for k in range(20))
+        for r in range(6)),
+    "step and repeat around a run": "%ADD10C,0.2*%\nD10*\nX0Y0D02*\n%SRX2Y2I5.0J4.0*%\n" + "".join(
+        f"X{k * 100}Y0D0{(1, 3)[k % 2]}*\n" for k in range(30)) + "%SR*%\n" + "".join(f"X{k * 100}Y9000D01*\n" for k in range(30)),
+    "region: lines, arcs, lines": "%ADD10C,0.2*%\nD10*\nG75*\nG01*\nG36*\nX0Y0D02*\n" + "".join(
+        f"X{k * 100}Y{(k % 2) * 100}D01*\n" for k in range(20)) + f"G03X{c(3)}Y{c(1)}I{c(1)}J0D01*\nG01*\n"
+        + "".join(f"X{c(3 - k / 10)}Y{c(2)}D01*\n" for k in range(20)) + "G37*\n",
+    "image offset": "%OFA1.0B2.0*%\n%ADD10C,0.2*%\nD10*\nX0Y0D02*\n" + "".join(
+        f"X{k * 100}Y0D0{(1, 2, 3)[k % 3]}*\n" for k in range(40)),
+    "image rotation and mirror": "%IR90*%\n%MIA1B0*%\n%ADD10C,0.2*%\nD10*\nX0Y0D02*\n" + "".join(
+        f"X{k * 100}Y{k * 30}D0{(1, 2, 3)[k % 3]}*\n" for k in range(40)),
+    "negative zero start": "%ADD10C,0.2*%\nD10*\nX-0Y-0D02*\n" + "".join(f"X{k}Y-{k}D01*\n" for k in range(20)),
+    # (gerbonara reads a first coordinate -0 as -0.0, and fixes its image matrix at a D03)
+    "region begun without a D02, from -0": "%ADD10C,0.2*%\nD10*\nX-0Y-0D03*\nG01*\nG36*\n" + "".join(
+        f"X{k * 100}Y{(k % 3) * 100}D01*\n" for k in range(20)) + "G37*\n",
+    "16 digits end a run": "%ADD10C,0.2*%\nD10*\nX0Y0D02*\n" + "".join(f"X{k}Y0D01*\n" for k in range(20))
+        + "X0000000000000001Y0D01*\n" + "".join(f"X{k}Y5D01*\n" for k in range(20)),
+}
+
+
+@pytest.mark.parametrize("run_min", [2, 16])
+@pytest.mark.parametrize("name", list(RUN_SNIPPETS))
+def test_runs_match_gerbonara_on_snippets(tmp_path, monkeypatch, name, run_min):
+    monkeypatch.setattr(gmod, "_SCAN", gmod._scan_re(run_min))
+    for header in (HEADER_MM, HEADER_IN):
+        assert_same_features(write(tmp_path, RUN_SNIPPETS[name], header=header))
+
+
+@st.composite
+def _runs(draw):
+    """Mostly runs of XnYnD0n (either sign, zeros, omitted nothing), broken by statements that
+    change what the fast path may read: apertures (zero-size, undefined), modes, regions,
+    polarity, step-and-repeat, other coordinate forms, odd whitespace."""
+    num = st.integers(-3_000_000, 3_000_000).map(str) | st.sampled_from(["0", "-0", "+0", "+12"])
+    ws = st.sampled_from(["\n"] * 6 + ["", "\r\n", " ", "\n\n", "\xa0\n"])
+    out, region = [], False
+    for _ in range(draw(st.integers(1, 12))):
+        for _ in range(draw(st.integers(0, 30))):
+            d = draw(st.sampled_from(["1", "1", "2"] + ([] if region else ["3"])))
+            out.append(f"X{draw(num)}Y{draw(num)}D0{d}*" + draw(ws))
+        kind = draw(st.sampled_from(["ap", "mode", "region", "polarity", "sr", "other"]))
+        if kind == "ap" and not region:
+            out.append(draw(st.sampled_from(["D10*", "D11*", "D12*", "D99*"])) + "\n")
+        elif kind == "mode":
+            out.append(draw(st.sampled_from(["G01*", "G02*", "G03*", "G75*", "G74*"])) + "\n")
+        elif kind == "region":
+            out.append(("G37*" if region else "G36*") + "\n")
+            region = not region
+        elif kind == "polarity":
+            out.append(draw(st.sampled_from(["%LPC*%", "%LPD*%"])) + "\n")
+        elif kind == "sr" and not region:
+            out.append(draw(st.sampled_from(["%SRX2Y1I3.0J0*%", "%SR*%"])) + "\n")
+        elif kind == "other":
+            out.append(draw(st.sampled_from(["X5D01*", "Y5D02*", "X1Y1I1J1D01*", "G01X1Y2D01*", "X1Y1*",
+                                             "G04 note*", "X1 Y2D01*"])) + "\n")
+    return out
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(_runs(), st.sampled_from([HEADER_MM, HEADER_IN]), st.sampled_from([2, 5, 16]))
+def test_runs_match_gerbonara_on_random_statements(tmp_path, stmts, header, run_min):
+    """Random runs broken by random context changes: reading runs as arrays finds what
+    gerbonara's own statement code finds, statement for statement."""
+    body = "%ADD10C,0.1*%\n%ADD11R,0.2X0.3*%\n%ADD12C,0*%\nD10*\n" + "".join(stmts)
+    scan = gmod._SCAN
+    try:
+        gmod._SCAN = gmod._scan_re(run_min)
+        assert_same_features(write(tmp_path, body, header=header))
+    finally:
+        gmod._SCAN = scan
+
+
+def test_translated_flashes_are_transform_copies():
+    """Flash templates placed from their coordinates: the same geometries to the bit as
+    shapely.transform of the template (polygons with and without holes, multipolygons)."""
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-50, 50, (200, 2))
+    ring = shapely.Point(0, 0).buffer(1.0, quad_segs=8)
+    templates = [ring, ring.difference(shapely.Point(0.1, 0).buffer(0.4)), shapely.box(-1, -0.5, 1, 0.5),
+                 shapely.MultiPolygon([shapely.box(0, 0, 1, 1), shapely.box(2, 0, 3, 1)]),
+                 shapely.Polygon([(0, 0), (2, 0), (1, 1)])]
+    for t in templates:
+        got = gmod._translated(t, xy)
+        ref = shapely.transform(np.array([t] * len(xy), dtype=object), lambda c: c + np.repeat(
+            xy, shapely.get_num_coordinates(t), axis=0))
+        assert [shapely.to_wkb(g) for g in got] == [shapely.to_wkb(g) for g in ref]
+    assert len(gmod._translated(ring, np.zeros((0, 2)))) == 0

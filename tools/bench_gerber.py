@@ -4,8 +4,10 @@
                                  [--synthetic N] [--stages] [--reference] [--profile]
 
 Without files it times kicad-older/chibi_2024-F.Cu.gbr from ../shared/corpus (7,373 objects).
-``--synthetic N`` adds bench_plan's synthetic board of N traces (20,000 in issue 2). ``--stages``
-splits a gerbonara read into parsing (statements to features) and building (geometry);
+``--synthetic N`` adds bench_plan's synthetic board of N traces (20,000 in issue 2). A read
+leaves the dark area's union to the first use of ``Layer.dark``: its time is shown apart
+("union"; `plan` in print mode never makes it). ``--stages`` splits a gerbonara read into
+parsing (statements to features) and building (primitives and pad area), and the union;
 ``--reference`` also times gerbonara's own statement code without the fast path (the same
 features, slower). ``--profile`` prints the top of a cProfile of one read per file.
 CPU time is the process's own, so it is the fairer figure on a shared machine; the load
@@ -41,21 +43,42 @@ def best(fn, repeat: int) -> tuple[float, float, object]:
 
 
 def stages(path: str, repeat: int, fast: bool) -> str:
-    """Best parse (statements to features) and best build (features to geometry) of a read."""
+    """Best parse (statements to features), best build (features to primitives and pad area)
+    and best union (the dark area, made lazily) of a read."""
     from pcbgantry.board import gerber as g
 
     text = g._read_text(path)
-    parse, build = [], []
+    parse, build, union = [], [], []
     for _ in range(repeat):
         f = g._Features(path, 0.002)
         w, c = time.perf_counter(), time.process_time()
         g._read_gerbonara(path, text, f, fast=fast)
         parse.append((time.perf_counter() - w, time.process_time() - c))
         w, c = time.perf_counter(), time.process_time()
-        g._build(f)
+        runs, _, _, unions, dark = g._build(f)
         build.append((time.perf_counter() - w, time.process_time() - c))
-    (pw, pc), (bw, bc) = [(min(t[0] for t in ts), min(t[1] for t in ts)) for ts in (parse, build)]
-    return f"parse wall {pw:6.3f} cpu {pc:6.3f} s, build wall {bw:6.3f} cpu {bc:6.3f} s"
+        w, c = time.perf_counter(), time.process_time()
+        if dark is None:
+            g.paint_runs(runs, unions)
+        union.append((time.perf_counter() - w, time.process_time() - c))
+    (pw, pc), (bw, bc), (uw, uc) = [(min(t[0] for t in ts), min(t[1] for t in ts))
+                                    for ts in (parse, build, union)]
+    return (f"parse wall {pw:6.3f} cpu {pc:6.3f} s, build wall {bw:6.3f} cpu {bc:6.3f} s, "
+            f"union wall {uw:6.3f} cpu {uc:6.3f} s")
+
+
+def union_time(path: str, backend: str, repeat: int) -> tuple[float, float]:
+    """Best (wall, CPU) of making the dark area of a fresh read (``Layer.dark``)."""
+    from pcbgantry.board.gerber import read_gerber
+
+    wall, cpu = [], []
+    for _ in range(repeat):
+        layer = read_gerber(path, backend=backend)
+        w, c = time.perf_counter(), time.process_time()
+        layer.dark
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return min(wall), min(cpu)
 
 
 def main() -> None:
@@ -84,10 +107,12 @@ def main() -> None:
     for f in files:
         for be in backends:
             read_gerber(f, backend=be)  # warm imports and grammar
-            wall, cpu, layer = best(lambda: read_gerber(f, backend=be), args.repeat if be == "gerbonara" else 1)
+            reps = args.repeat if be == "gerbonara" else 1
+            wall, cpu, layer = best(lambda: read_gerber(f, backend=be), reps)
+            uw, uc = union_time(f, be, reps)
             n = layer.n_draws + layer.n_flashes + layer.n_regions
             print(f"{Path(f).name:32s} {be:9s} objects {n:6d}  dark {layer.dark.area:11.3f} mm^2  "
-                  f"wall {wall:6.3f} s  cpu {cpu:6.3f} s")
+                  f"wall {wall:6.3f} s  cpu {cpu:6.3f} s  (union: wall {uw:6.3f} s  cpu {uc:6.3f} s)")
             if be != "gerbonara":
                 continue
             if args.reference:

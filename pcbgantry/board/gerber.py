@@ -7,14 +7,17 @@ draw centrelines are built by one piece of code and the two backends cross-check
 With gerbonara, plain coordinate statements (D01/D02/D03 with X/Y/I/J) take a fast path in our
 parser subclass that keeps gerbonara's state as gerbonara would and hands ``_Features`` numbers
 instead of graphics objects; everything else is gerbonara's own code (tests compare the two).
+Long runs of XnYnD0n statements are read a stretch at a time with numpy (``_fast_run``).
 
 Geometry is built with shapely 2 array functions: strokes (chained draws of one aperture) are
-buffered per aperture, flashes are copies of one template per aperture moved by
-``shapely.transform``, and each run of same-polarity objects is merged by one (disjoint-subset)
-union, a big run in two halves that do not touch on two threads; a clear run is then subtracted
-from what was drawn before it (file order). The image so far is kept as disjoint polygons with
-boxes (``_Canvas``), so each later run only touches its neighbourhood and files that switch
-polarity thousands of times stay fast.
+buffered per aperture, flashes are copies of one template per aperture, and the primitives are
+kept per polarity run (``Layer.dark_runs``). The pad area (flashes and regions; printing needs
+it at once) is made here; the dark area (everything) only when it is asked for (``Layer.dark``,
+``paint_runs``): it is most of a read's time and printing does not need it. Either way each run
+of same-polarity objects is merged by one (disjoint-subset) union, a big run in two halves that
+do not touch on two threads; a clear run is then subtracted from what was drawn before it (file
+order). The image so far is kept as disjoint polygons with boxes (``_Canvas``), so each later
+run only touches its neighbourhood and files that switch polarity thousands of times stay fast.
 """
 
 from __future__ import annotations
@@ -356,8 +359,17 @@ class _Features:
 
 
 def _translated(template: BaseGeometry, xy: np.ndarray) -> np.ndarray:
-    """Copies of ``template`` moved to each row of ``xy``, in one shapely.transform call."""
+    """Copies of ``template`` moved to each row of ``xy``, in one shapely.transform call (a
+    polygon's straight from its coordinates: half the time of cloning and moving)."""
     n = len(xy)
+    if template.geom_type == "Polygon" and n:
+        rings = [np.asarray(template.exterior.coords)] + [np.asarray(r.coords) for r in template.interiors]
+        k = np.array([len(r) for r in rings])
+        ring = np.concatenate(rings)
+        coords = (ring[None, :, :] + xy[:, None, :]).reshape(-1, 2)  # the same sums transform makes
+        ring_offsets = np.concatenate([[0], np.cumsum(np.tile(k, n))])
+        poly_offsets = np.arange(n + 1) * len(k)
+        return shapely.from_ragged_array(shapely.GeometryType.POLYGON, coords, (ring_offsets, poly_offsets))
     geoms = np.empty(n, dtype=object)
     geoms[:] = [template] * n
     counts = shapely.get_num_coordinates(geoms)
@@ -415,12 +427,19 @@ def _halves(geoms: np.ndarray) -> np.ndarray | None:
     if weight.max() > 0.6 * total:
         return None
     # the heavy groups first, each to the lighter side; the rest in order of their first object
-    side = np.zeros(len(weight), dtype=bool)
-    acc = [0.0, 0.0]
-    for g in np.argsort(-weight, kind="stable"):
-        s = 0 if acc[0] <= acc[1] else 1
-        side[g] = s == 0
-        acc[s] += weight[g]
+    # (a loop over Python floats: tens of thousands of groups on a big board)
+    order = np.argsort(-weight, kind="stable")
+    a0 = a1 = 0.0
+    sides = []
+    for w in weight[order].tolist():
+        if a0 <= a1:
+            sides.append(True)
+            a0 += w
+        else:
+            sides.append(False)
+            a1 += w
+    side = np.empty(len(weight), dtype=bool)
+    side[order] = sides
     return side[lab]
 
 
@@ -453,34 +472,56 @@ def _geometry(g) -> BaseGeometry:
     return g.geometry if isinstance(g, _Parts) else g
 
 
-def _union_run(pads: list, draws: list) -> tuple:
-    """(union of pads and draws, union of pads) of one polarity run, on two threads: geometries,
-    or ``_Parts`` where the run was split.
-
-    A big run is split into two halves that do not touch (``_halves``), each half's two unions
-    on its own thread (the same polygons, in another order than one union of the run gives);
-    else the two unions run beside each other as they are.
-    """
-    n_pads = len(pads)
+def _run_union(geoms: np.ndarray) -> BaseGeometry | _Parts:
+    """The union of one polarity run's primitives: a geometry, or ``_Parts`` where a big run was
+    split into two halves that do not touch (``_halves``), each unioned on its own thread (the
+    same polygons, in another order than one union of the run gives)."""
     # split whatever the number of cores, so the polygons' order does not depend on the machine
-    if n_pads + len(draws) >= SPLIT_UNION_MIN:
-        geoms = np.asarray(pads + draws, dtype=object)
+    if len(geoms) >= SPLIT_UNION_MIN:
         first = _halves(geoms)
         if first is not None:
-            def half(mask):
-                whole = _union(geoms[mask])
-                return whole, (_union(geoms[:n_pads][mask[:n_pads]]) if draws else whole)
-
-            (w0, p0), (w1, p1) = both(lambda: half(first), lambda: half(~first))
-            whole = _Parts(w0, w1)
-            return whole, (_Parts(p0, p1) if draws else whole)
-    if draws:
-        return both(lambda: _union(pads + draws), lambda: _union(pads))
-    p = _union(pads)
-    return p, p
+            return _Parts(*both(lambda: _union(geoms[first]), lambda: _union(geoms[~first])))
+    return _union(geoms)
 
 
-def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
+def _run_pads_union(geoms: np.ndarray, n_pads: int) -> BaseGeometry | _Parts:
+    """The union of the first ``n_pads`` of a run's primitives (its flashes and regions). A big
+    run is split as ``_run_union`` splits it (halves of all its primitives, so the pads' polygons
+    come in the order they always came in), each half's pads on its own thread."""
+    if n_pads == 0:
+        return _EMPTY
+    if len(geoms) >= SPLIT_UNION_MIN:
+        first = _halves(geoms)
+        if first is not None:
+            pads, m = geoms[:n_pads], first[:n_pads]
+            return _Parts(*both(lambda: _union(pads[m]), lambda: _union(pads[~m])))
+    return _union(geoms[:n_pads])
+
+
+def paint_runs(runs, unions: dict | None = None) -> BaseGeometry:
+    """The dark area of polarity runs ``(is_dark, geoms)`` in file order: each run's union added
+    to (dark) or cut from (clear) the image so far. ``unions`` holds runs' unions already made
+    (by index), so they are not made again. (What ``Layer.dark`` computes when first asked.)"""
+    canvas = _Canvas()
+    for k, (is_dark, geoms) in enumerate(runs):
+        whole = unions.get(k) if unions else None
+        if whole is None:
+            whole = _run_union(np.asarray(geoms, dtype=object))
+        if whole.is_empty:
+            continue
+        if is_dark:
+            canvas.add(whole)
+        else:
+            canvas.cut(whole)
+    return canvas.geometry()
+
+
+def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry | None]:
+    """(dark runs, pads, draws, unions, dark) of what a parser found: the polarity runs'
+    primitives for ``Layer.dark_runs`` (in each run its flashes and regions, then its strokes),
+    the pad area, the draws, the runs' unions made on the way (clear runs: they cut the pads;
+    by index into the runs) and the dark area when it came for free (no strokes: it is the pad
+    area), else None (``paint_runs`` makes it when it is asked for)."""
     f._count(0, None)
     n_runs = f.run + 1
     pad_parts: list[list] = [[] for _ in range(n_runs)]
@@ -584,19 +625,29 @@ def _build(f: _Features) -> tuple[BaseGeometry, BaseGeometry, Draws]:
             for run in np.unique(r_run):
                 pad_parts[run].extend(polys[r_run == run])
 
-    # ---- polarity in file order
-    dark, pads = _Canvas(), _Canvas()
+    # ---- polarity in file order: the pads now (printing needs them), the dark area when asked
+    runs: list = []
+    unions: dict = {}
+    pads = _Canvas()
+    strokes = False
     for run in range(n_runs):
-        whole, p = _union_run(pad_parts[run], draw_parts[run])
-        if whole.is_empty:
+        p, d = pad_parts[run], draw_parts[run]
+        if not p and not d:
             continue
+        geoms = np.empty(len(p) + len(d), dtype=object)
+        geoms[:len(p)] = p
+        geoms[len(p):] = d
+        strokes = strokes or bool(d)
         if f.run_dark[run]:
-            dark.add(whole)
-            pads.add(p)
+            pads.add(_run_pads_union(geoms, len(p)))
         else:
-            dark.cut(whole)
-            pads.cut(whole)
-    return dark.geometry(), pads.geometry(), draws
+            whole = unions[len(runs)] = _run_union(geoms)
+            if not whole.is_empty:
+                pads.cut(whole)
+        runs.append((bool(f.run_dark[run]), geoms))
+    pad_area = pads.geometry()
+    # without strokes both canvases would see the same unions in the same order
+    return tuple(runs), pad_area, draws, unions, (None if strokes else pad_area)
 
 
 class _Canvas:
@@ -713,11 +764,47 @@ _COMBINED_G = re.compile(r"^(G0?[1-3]|G7[0145]|G9[01]|G5[45])(G\d.*)$", re.DOTAL
 _NUM = r"([+-]?\d{1,15})"
 _FAST_BODY = rf"(?:G0([123]))?(?:X{_NUM})?(?:Y{_NUM})?(?:I{_NUM})?(?:J{_NUM})?D0?([123])"
 _FAST_COORD = re.compile(_FAST_BODY + "$")
+# A run of at least this many XnYnD0n statements in a row (with whitespace between them) is read
+# as one: numbers by numpy, then whole stretches by array arithmetic (``_fast_run``).
+FAST_RUN_MIN = 16
+_RUN_ONE = r"X[+-]?[0-9]{1,15}Y[+-]?[0-9]{1,15}D0[123]\*\s*"
 # gerbonara's statement splitter (GerberParser._split_commands) with fast statements as its first
-# alternatives: the same spans, since a fast statement holds no '*', '%' or whitespace. First the
-# commonest, XnYnD0n (groups 1-3, 4 its trailing whitespace), then any (groups 5-10, 11).
-_SCAN = re.compile(rf"X{_NUM}Y{_NUM}D0([123])\*(\s*)|{_FAST_BODY}\*(\s*)"
-                   r"|G04.*?\*\s*|%.*?%\s*|[^*%]*\*\s*", re.DOTALL)
+# alternatives: the same spans, since a fast statement holds no '*', '%' or whitespace. First a
+# run of XnYnD0n (group 1; its statements' spans are the next alternative's), then the commonest
+# alone, XnYnD0n (groups 2-4, 5 its trailing whitespace), then any (groups 6-11, 12).
+# (A run shorter than the minimum is matched statement by statement after the regex tried it, so
+# the minimum bounds that waste: keep it small.)
+
+
+def _scan_re(run_min: int) -> re.Pattern:
+    return re.compile(rf"((?:{_RUN_ONE}){{{run_min},}})|X{_NUM}Y{_NUM}D0([123])\*(\s*)"
+                      rf"|{_FAST_BODY}\*(\s*)|G04.*?\*\s*|%.*?%\s*|[^*%]*\*\s*", re.DOTALL)
+
+
+_SCAN = _scan_re(FAST_RUN_MIN)
+# one statement of a run, for runs that are not plain ASCII (Unicode whitespace between them)
+_RUN_ITEM = re.compile(r"X([+-]?[0-9]{1,15})Y([+-]?[0-9]{1,15})D0([123])\*\s*")
+# a run's letters and whitespace (str.isspace, as the regex's \s) to spaces: numbers remain
+_RUN_BLANKS = str.maketrans({c: " " for c in "XYD*" + "".join(chr(i) for i in range(128) if chr(i).isspace())})
+
+
+def _run_statements(blk: str):
+    """The statements of a run: x, y (file integers), D code (1-3), each statement's start and
+    end ('*') in ``blk``, and the positions of the newlines."""
+    if blk.isascii():
+        b = np.frombuffer(blk.encode("ascii"), dtype=np.uint8)
+        # each statement has one X (its first character) and one '*' (its last)
+        starts, ends, nl = np.flatnonzero(b == 88), np.flatnonzero(b == 42), np.flatnonzero(b == 10)
+        v = np.fromstring(blk.translate(_RUN_BLANKS), dtype=np.int64, sep=" ")
+        if len(v) == 3 * len(starts) == 3 * len(ends):
+            v = v.reshape(-1, 3)
+            return v[:, 0], v[:, 1], v[:, 2], starts, ends, nl
+    ms = list(_RUN_ITEM.finditer(blk))
+    v = np.array([[int(m[1]), int(m[2]), int(m[3])] for m in ms], dtype=np.int64).reshape(-1, 3)
+    starts = np.array([m.start() for m in ms], dtype=np.int64)
+    ends = np.array([m.start() + m.group().index("*") for m in ms], dtype=np.int64)
+    nl = np.array([m.start() for m in re.finditer("\n", blk)], dtype=np.int64)
+    return v[:, 0], v[:, 1], v[:, 2], starts, ends, nl
 
 
 class _GerbonaraSink:
@@ -1015,6 +1102,103 @@ def _gerbonara_parser_class():
                     self._ctx = None
             return True
 
+        def _fast_run(self, blk: str, lineno: int, statement) -> int:
+            """A run of XnYnD0n statements starting on line ``lineno``, read as ``_fast_coord``
+            reads them one by one but a stretch at a time: from each statement on, as far as
+            the context lets ``_fast_coord`` read every statement (which depends only on the
+            D code: see ``_fast_stretch``), by arrays; the statement there (one the fast path
+            must refuse, or the first needing a lazily found aperture) by ``statement``, as the
+            scan loop would. Returns the line after the run."""
+            x, y, op, starts, ends, nl = _run_statements(blk)
+            line = lineno + np.searchsorted(nl, starts)  # newlines before each statement
+            n = len(op)
+            where = {d: np.flatnonzero(op == d) for d in (1, 2, 3)}
+            k = 0
+            while k < n:
+                ctx = self._ctx
+                if ctx is None:
+                    ctx = self._ctx = self._fast_context() or False
+                if ctx:
+                    k = self._fast_stretch(ctx, x, y, op, line, where, k)
+                if k < n:
+                    self.lineno = int(line[k])
+                    self.line = cmd = blk[starts[k]:ends[k]]
+                    statement(cmd)
+                    k += 1
+            return lineno + len(nl)
+
+        def _fast_stretch(self, ctx, x, y, op, line, where, k: int) -> int:
+            """Statements k.. of a run as ``_fast_coord`` would read them (same numbers, same
+            lists, same state after), up to the first one it would refuse or that needs a value
+            of ``ctx`` not yet found; returns that statement's index (``k``: none read). In one
+            context, whether ``_fast_coord`` reads an XnYnD0n statement depends only on its D
+            code (and the current point, set by every statement)."""
+            gs = self.graphics_state
+            point = gs.point
+            if point is None or ctx[0] > 10**22:  # (10**22 is the last power of 10 a float holds)
+                return k
+            region = ctx[2]
+            linear = gs.interpolation_mode is LINEAR
+            if region is not None:  # in a region only linear D01 (a D02 starts a new contour)
+                ok = (False, bool(ctx[3] and linear), False, False)
+            else:
+                known = ctx[3] and ctx[4] is not None and ctx[6] is not None
+                ok = (False, bool(known and linear and ctx[7] is True), True, bool(known))
+            n = len(op)
+            end = n
+            for d in (1, 2, 3):
+                if not ok[d]:
+                    pos = where[d]
+                    i = np.searchsorted(pos, k)
+                    if i < len(pos):
+                        end = min(end, int(pos[i]))
+            if end <= k:
+                return k
+            scale = ctx[0]
+            # int / int in Python is the correctly rounded quotient, as the float division of
+            # two exactly held numbers is (|x| < 10**15 < 2**53)
+            nx = x[k:end] / scale
+            ny = y[k:end] / scale
+            o = op[k:end]
+            # each statement draws from the point before it; "+ 0.0" turns -0.0 into 0.0
+            px = np.concatenate([[point[0]], nx[:-1]]) + 0.0
+            py = np.concatenate([[point[1]], ny[:-1]]) + 0.0
+            qx, qy = nx + 0.0, ny + 0.0
+            gs.point = (float(nx[-1]), float(ny[-1]))
+            self.last_operation = str(int(o[-1]))
+            lines = o == 1
+            if region is not None:  # Region.append of each Line, as _fast_coord
+                if not region.outline:
+                    region.outline.append((float(px[0]), float(py[0])))
+                region.outline.extend(zip(qx.tolist(), qy.tolist()))
+                region.arc_centers.extend([None] * (end - k))
+                return end
+            flashes = o == 3
+            n_lines, n_flashes = int(lines.sum()), int(flashes.sum())
+            if not n_lines and not n_flashes:
+                return end
+            f, kk, idx = ctx[8], ctx[1], ctx[6]
+            run = ctx[9]
+            if run is None:
+                run = ctx[9] = f._run(ctx[5])
+            if n_lines:  # f.line for each
+                pts = np.empty((n_lines, 2, 2))
+                pts[:, 0, 0], pts[:, 0, 1] = kk * px[lines], kk * py[lines]
+                pts[:, 1, 0], pts[:, 1, 1] = kk * qx[lines], kk * qy[lines]
+                f._flush_xy()
+                f.draw_chunks.append(pts.reshape(-1, 2))
+                f.n_points += 2 * n_lines
+                f.draw_n += [2] * n_lines
+                f.draw_ap += [idx] * n_lines
+                f.draw_run += [run] * n_lines
+                f.draw_line += line[k:end][lines].tolist()
+            if n_flashes:  # f.flash for each
+                f.flash_xy += np.column_stack([kk * qx[flashes], kk * qy[flashes]]).ravel().tolist()
+                f.flash_ap += [idx] * n_flashes
+                f.flash_run += [run] * n_flashes
+                f.flash_line += line[k:end][flashes].tolist()
+            return end
+
         def parse(self, data, filename=None):
             if not self.fast:
                 return super().parse(data, filename=filename)
@@ -1052,14 +1236,17 @@ def _gerbonara_parser_class():
                 self._ctx = None
 
             for mt in _SCAN.finditer(data):
-                op = mt[3]
-                if op is not None or mt[10] is not None:  # a fast statement
+                if mt[1] is not None:  # a run of XnYnD0n
+                    lineno = self.lineno = self._fast_run(mt[1], lineno, statement)
+                    continue
+                op = mt[4]
+                if op is not None or mt[11] is not None:  # a fast statement
                     ctx = self._ctx
                     if ctx is None:
                         ctx = self._ctx = fast_context() or False
-                    if ctx and (fast_coord(None, mt[1], mt[2], None, None, op, ctx) if op is not None
-                                else fast_coord(*mt.group(5, 6, 7, 8, 9, 10), ctx)):
-                        ws = mt[4] if op is not None else mt[11]
+                    if ctx and (fast_coord(None, mt[2], mt[3], None, None, op, ctx) if op is not None
+                                else fast_coord(*mt.group(6, 7, 8, 9, 10, 11), ctx)):
+                        ws = mt[5] if op is not None else mt[12]
                         if ws:
                             lineno = self.lineno = lineno + (1 if ws == "\n" else ws.count("\n"))
                         continue
@@ -1313,8 +1500,8 @@ def _pg_aperture(ap, tol) -> _Aperture:
     if isinstance(ap, Macro2):
         sub = _Features("", tol)
         _pg_commands(ap.command_buffer, sub, 0)
-        shape, _, _ = _build(sub)
-        return _Aperture.from_shape(shape)
+        runs, _, _, unions, shape = _build(sub)
+        return _Aperture.from_shape(paint_runs(runs, unions) if shape is None else shape)
     raise InputError(f"unsupported pygerber aperture {type(ap).__name__}")
 
 
@@ -1448,7 +1635,8 @@ def _read_text(path: str) -> str:
 
 def read_gerber(path: str, backend: str = "gerbonara", chord_tol_mm: float = 0.002,
                 progress=None) -> Layer:
-    """Read a Gerber file into a Layer (mm): dark area, pad area, draw centrelines with widths.
+    """Read a Gerber file into a Layer (mm): dark area (its primitives by polarity run; their
+    union when first used), pad area, draw centrelines with widths.
 
     ``backend`` is "gerbonara" (default) or "pygerber". ``chord_tol_mm`` is the largest distance
     of a chord from its arc (arcs of draws and regions, GRBL's segment rule) and of a circle's
@@ -1471,18 +1659,18 @@ def read_gerber(path: str, backend: str = "gerbonara", chord_tol_mm: float = 0.0
     f = _Features(path, chord_tol_mm)
     units = (_read_gerbonara if backend == "gerbonara" else _read_pygerber)(path, text, f)
     _tell(progress, 0.5, "building geometry")
-    dark, pads, draws = _build(f)
+    runs, pads, draws, unions, dark = _build(f)
     warns = list(dict.fromkeys(f.warnings))  # keep order, drop repeats
     if len(warns) > 20:
         warns = warns[:20] + [f"... and {len(warns) - 20} more parser warnings"]
     if f.capped_arcs:
         warns.append(f"{f.capped_arcs} arcs needed more than {MAX_ARC_SEGMENTS} chords and were "
                      "capped (chord error above tolerance)")
-    if dark.is_empty and not len(draws):
+    if not len(draws) and pads.is_empty:  # no draws, so no strokes: the dark area is the pads'
         warns.append("empty layer: no dark area and no draws")
     _tell(progress, 1.0, "done")
     return Layer(
         path=path, kind="gerber", role="other", units=units, dark=dark, pads=pads, draws=draws,
         n_draws=f.counts["draws"], n_flashes=f.counts["flashes"], n_regions=f.counts["regions"],
-        backend=backend, warnings=warns,
+        backend=backend, warnings=warns, dark_runs=runs, unions=unions,
     )

@@ -1,0 +1,303 @@
+"""Layer.dark is lazy: the reader keeps the polarity runs' primitives (``dark_runs``), the union is
+made on first use. Checked against painting the runs independently (shapely overlays, no
+canvas, no split), on every corpus Gerber, synthetic boards and clear-polarity cases; bounds and
+emptiness without the union; pickling; and a print-mode plan that never makes the union."""
+
+from __future__ import annotations
+
+import pickle
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from conftest import ROOT, corpus_file
+from pcbgantry.board import gerber as gmod
+from pcbgantry.board.gerber import read_gerber
+from pcbgantry.board.layer import Layer
+from test_gerber import CORPUS_GERBERS, _grid_board, c, write
+
+sys.path.insert(0, str(ROOT / "tools"))
+
+
+def painted(runs) -> shapely.Geometry:
+    """The runs painted one after another by plain overlays: each run's union (GEOS's own),
+    added to or cut from everything before it."""
+    acc = shapely.Polygon()
+    for dark, geoms in runs:
+        u = shapely.disjoint_subset_union_all(np.asarray(geoms, dtype=object))
+        acc = shapely.union(acc, u) if dark else shapely.difference(acc, u)
+    return acc
+
+
+def assert_same_area(a, b, rel=1e-9):
+    ref = max(a.area, b.area, 1e-12)
+    assert a.symmetric_difference(b).area <= rel * ref + 1e-12
+    assert a.area == pytest.approx(b.area, rel=rel, abs=1e-12)
+
+
+def no_union(*a, **k):
+    raise AssertionError("the dark area's union was made")
+
+
+def check_layer(layer: Layer) -> None:
+    """dark_runs as the contract says; the lazy union is the runs painted; the bounds known
+    before it (no clear run) are its bounds."""
+    assert isinstance(layer.dark_runs, tuple)
+    for dark, geoms in layer.dark_runs:
+        assert isinstance(dark, bool) and isinstance(geoms, np.ndarray) and geoms.dtype == object
+        assert geoms.ndim == 1 and len(geoms)
+        assert set(shapely.get_type_id(geoms)) <= {3, 6}  # Polygon, MultiPolygon
+    assert layer.has_clear == any(not d for d, _ in layer.dark_runs)
+    bounds, empty = layer.bounds_mm, layer.is_empty  # before the union
+    dark = layer.dark
+    assert dark.is_valid
+    assert layer.dark is dark  # cached
+    assert_same_area(dark, painted(layer.dark_runs))
+    if not dark.is_empty:
+        b = np.array(bounds)
+        d = np.array(dark.bounds)
+        assert (b[:2] <= d[:2] + 1e-12).all() and (b[2:] >= d[2:] - 1e-12).all()
+        if not len(layer.draws):
+            np.testing.assert_allclose(b, d, rtol=0, atol=1e-9)
+    assert empty == (bounds is None)
+
+
+def pads_painted(path: str, layer: Layer) -> shapely.Geometry:
+    """The pad area painted independently: each dark run's flashes (aperture shapes moved by
+    shapely.affinity) and regions (polygons of the contours), each clear run's primitives
+    (strokes too: a clear draw cuts pads) as the layer keeps them."""
+    import shapely.affinity
+
+    f = gmod._Features(path, 0.002)
+    gmod._read_gerbonara(path, gmod._read_text(path), f)
+    own: dict[int, list] = {}
+    for (x, y), a, r in zip(f.flash_points(), f.flash_ap, f.flash_run):
+        if not f.apertures[a].shape.is_empty:
+            own.setdefault(r, []).append(shapely.affinity.translate(f.apertures[a].shape, x, y))
+    for ring, r in zip(f.region_rings, f.region_run):
+        if len(ring) >= 3:
+            own.setdefault(r, []).append(gmod._polygonal(shapely.make_valid(shapely.Polygon(ring))))
+    clear = iter(g for d, g in layer.dark_runs if not d)
+    acc = shapely.Polygon()
+    for r, dark in enumerate(f.run_dark):
+        if dark:
+            if own.get(r):
+                acc = shapely.union(acc, shapely.union_all(own[r]))
+        elif any(r == q for q in f.draw_run) or own.get(r):
+            acc = shapely.difference(acc, shapely.disjoint_subset_union_all(next(clear)))
+    return acc
+
+
+@pytest.mark.parametrize("rel", CORPUS_GERBERS)
+def test_lazy_union_is_the_runs_painted_on_corpus(rel, monkeypatch):
+    p = str(corpus_file(rel))
+    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    layer = read_gerber(p)  # reading never makes the union
+    bounds = None
+    if not layer.has_clear:
+        bounds = layer.bounds_mm  # nor do the bounds without a clear run
+        assert layer._dark is None or not (layer.draws.widths > 0).any()  # (no strokes: the pads)
+    monkeypatch.undo()
+    check_layer(layer)
+    if bounds is not None and not layer.dark.is_empty:
+        # the primitives' bounds are the union's
+        np.testing.assert_allclose(layer._dark_box(), layer.dark.bounds, rtol=0, atol=1e-9)
+    assert_same_area(layer.pads, pads_painted(p, layer), rel=1e-7)
+
+
+def test_corpus_has_clear_runs_and_they_read_as_before():
+    """Files with %LPC: clear runs kept in file order; the union is their painting."""
+    seen = 0
+    for rel in CORPUS_GERBERS:
+        p = corpus_file(rel)
+        text = Path(p).read_text(errors="replace")
+        layer = read_gerber(str(p))
+        if "%LPC" in text:
+            assert layer.has_clear
+            seen += 1
+        else:
+            assert not layer.has_clear
+    assert seen >= 2
+
+
+def test_bounds_and_emptiness_without_the_union(monkeypatch):
+    p = str(corpus_file("kicad-older/chibi_2024-F.Cu.gbr"))
+    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    layer = read_gerber(p)
+    assert not layer.has_clear and layer._dark is None
+    bounds, empty = layer.bounds_mm, layer.is_empty
+    assert not empty
+    with pytest.raises(AssertionError, match="union was made"):
+        layer.dark
+    monkeypatch.undo()
+    # the union's own bounds, with the draws' boxes (what bounds_mm always added)
+    d = layer.draws
+    s = d.segments.reshape(-1, 2)
+    w = d.widths.max() / 2
+    ref = np.array(layer.dark.bounds)
+    ref[:2] = np.minimum(ref[:2], s.min(axis=0) - w)
+    ref[2:] = np.maximum(ref[2:], s.max(axis=0) + w)
+    np.testing.assert_allclose(bounds, ref, rtol=0, atol=1e-9)
+
+
+def test_synthetic_board_split_union(tmp_path):
+    """A board above the split size (two halves on two threads) with a pour and a clear hole,
+    and without: the lazy union is the painting; the pads are the pads' painting."""
+    for pour in (False, True):
+        p = _grid_board(tmp_path, 1500, pour)
+        layer = read_gerber(p)
+        assert sum(len(g) for _, g in layer.dark_runs) >= gmod.SPLIT_UNION_MIN
+        check_layer(layer)
+        assert_same_area(layer.pads, pads_painted(p, layer))
+
+
+@pytest.mark.slow
+def test_synthetic_20000_traces(tmp_path, monkeypatch):
+    import bench_plan
+
+    p = tmp_path / "syn.gbr"
+    bench_plan.synthetic_gerber(p, 20000)
+    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    layer = read_gerber(str(p))
+    assert not layer.is_empty and layer.bounds_mm is not None
+    monkeypatch.undo()
+    assert layer._dark is None
+    check_layer(layer)
+
+
+def _clear_board(tmp_path, n: int) -> str:
+    """A pour; clear traces and pads across it (one clear run of n draws and n flashes, so the
+    clear run is split too); dark pads back inside the cuts; dark traces; clear again."""
+    cols = int(np.ceil(np.sqrt(n)))
+    w = c(2 * cols + 2)
+    out = ["%ADD10C,0.25*%", "%ADD11C,0.8*%", "%ADD12R,0.5X0.3*%", "G01*",
+           "G36*", f"X{c(-1)}Y{c(-1)}D02*", f"X{w}Y{c(-1)}D01*", f"X{w}Y{w}D01*", f"X{c(-1)}Y{w}D01*",
+           f"X{c(-1)}Y{c(-1)}D01*", "G37*", "%LPC*%", "D10*"]
+    for k in range(n):
+        x0, y0 = (k % cols) * 2.0, (k // cols) * 2.0
+        out += [f"X{c(x0)}Y{c(y0)}D02*", f"X{c(x0 + 1.2)}Y{c(y0 + 0.3)}D01*"]
+    out.append("D11*")
+    out += [f"X{c((k % cols) * 2.0 + 1.0)}Y{c((k // cols) * 2.0 + 1.0)}D03*" for k in range(n)]
+    out += ["%LPD*%", "D12*"] + [f"X{c((k % cols) * 2.0 + 1.0)}Y{c((k // cols) * 2.0 + 1.0)}D03*"
+                                 for k in range(0, n, 3)]
+    out += ["D10*", f"X{c(0.5)}Y{c(0.5)}D02*", f"X{c(3.5)}Y{c(3.5)}D01*", "%LPC*%", "D11*",
+            f"X{c(2)}Y{c(2)}D03*"]
+    return write(tmp_path, "\n".join(out) + "\n", name=f"clear{n}.gbr")
+
+
+@pytest.mark.parametrize("n, split", [(20, None), (300, 100)])
+def test_clear_runs_lazy_union_is_the_painting(tmp_path, monkeypatch, n, split):
+    if split:  # big runs split in halves without a big board
+        monkeypatch.setattr(gmod, "SPLIT_UNION_MIN", split)
+    p = _clear_board(tmp_path, n)
+    layer = read_gerber(p)
+    assert max(len(g) for _, g in layer.dark_runs) >= gmod.SPLIT_UNION_MIN or n == 20
+    assert layer.has_clear and [d for d, _ in layer.dark_runs] == [True, False, True, False]
+    check_layer(layer)
+    # the unions the reader made for the pads are the ones the lazy union would make
+    again = read_gerber(p)
+    fresh = gmod.paint_runs(again.dark_runs)
+    assert shapely.equals_exact(again.dark, fresh, 0)
+    # the clear runs cut the pads too
+    assert_same_area(layer.pads, pads_painted(p, layer))
+    assert layer.pads.difference(layer.dark).area <= 1e-9 * layer.dark.area
+
+
+def test_polarity_order_small_cases(tmp_path):
+    """Closed-form areas of the lazy union: a 10 x 10 square, a clear 2 x 2 in it, a dark
+    1 x 1 back in the hole, then a clear 1 x 1 elsewhere."""
+    body = ("%ADD10R,10X10*%\n%ADD11R,2X2*%\n%ADD12R,1X1*%\nD10*\nX0Y0D03*\n%LPC*%\nD11*\nX0Y0D03*\n"
+            "%LPD*%\nD12*\nX0Y0D03*\n%LPC*%\nX3000000Y3000000D03*\n")
+    layer = read_gerber(write(tmp_path, body))
+    assert layer.has_clear and len(layer.dark_runs) == 4
+    assert layer.dark.area == pytest.approx(100 - 4 + 1 - 1, rel=1e-12)
+    assert layer.pads.area == pytest.approx(96, rel=1e-12)
+    assert layer.bounds_mm == pytest.approx((-5, -5, 5, 5))
+
+
+def test_clear_at_the_edge_moves_the_bounds(tmp_path):
+    """A clear run that removes the board's edge: bounds come from the union then."""
+    body = "%ADD10R,10X10*%\n%ADD11R,2X12*%\nD10*\nX0Y0D03*\n%LPC*%\nD11*\nX4000000Y0D03*\n"
+    layer = read_gerber(write(tmp_path, body))
+    assert layer.bounds_mm == pytest.approx((-5, -5, 3, 5))
+
+
+def test_layer_given_its_dark_area():
+    g = shapely.box(0, 0, 2, 1)
+    layer = Layer(path="x.gbr", kind="gerber", role="copper_top", units="mm", dark=g)
+    assert layer.dark is g and not layer.has_clear
+    assert len(layer.dark_runs) == 1 and layer.dark_runs[0][0] is True
+    assert layer.dark_runs[0][1].dtype == object and layer.dark_runs[0][1].tolist() == [g]
+    assert layer.bounds_mm == (0.0, 0.0, 2.0, 1.0) and not layer.is_empty
+    empty = Layer(path="y.drl", kind="excellon", role="drill", units="mm")
+    assert empty.dark_runs == () and empty.dark.is_empty and empty.is_empty
+    # positional arguments in the old order still land where they did
+    layer2 = Layer("z.gbr", "gerber", "other", "mm", g, g)
+    assert layer2.dark is g and layer2.pads is g
+    # setting dark keeps the runs in step
+    h = shapely.box(5, 5, 6, 6)
+    layer2.dark = h
+    assert layer2.dark is h and layer2.dark_runs[0][1].tolist() == [h] and layer2.bounds_mm == (5.0, 5.0, 6.0, 6.0)
+
+
+@pytest.mark.parametrize("computed", [False, True])
+def test_pickle_with_and_without_the_union(tmp_path, monkeypatch, computed):
+    monkeypatch.setattr(gmod, "SPLIT_UNION_MIN", 500)  # the 300-trace board's clear run is split
+    for p in (_clear_board(tmp_path, 20), _clear_board(tmp_path, 300),
+              str(corpus_file("kicad-older/chibi_2024-F.Cu.gbr"))):
+        layer = read_gerber(p)
+        ref = gmod.paint_runs(read_gerber(p).dark_runs)
+        if computed:
+            layer.dark
+        copy = pickle.loads(pickle.dumps(layer, protocol=pickle.HIGHEST_PROTOCOL))
+        assert (copy._dark is not None) == (computed or layer._dark is not None)
+        assert len(copy.dark_runs) == len(layer.dark_runs)
+        for (d1, g1), (d2, g2) in zip(copy.dark_runs, layer.dark_runs):
+            assert d1 == d2 and shapely.to_wkb(g1).tolist() == shapely.to_wkb(g2).tolist()
+        assert shapely.equals_exact(copy.dark, ref, 0) and shapely.equals_exact(copy.pads, layer.pads, 0)
+        assert copy.bounds_mm == layer.bounds_mm and copy.has_clear == layer.has_clear
+        assert np.array_equal(copy.draws.segments, layer.draws.segments)
+
+
+def test_info_reports_the_unions_area(tmp_path):
+    from pcbgantry.inputs import describe
+
+    p = _clear_board(tmp_path, 20)
+    layer = read_gerber(p)
+    d = describe(layer)
+    assert d["dark_area_mm2"] == pytest.approx(painted(layer.dark_runs).area, rel=1e-9)
+
+
+def _plan_outputs(path: str, tmp_path, monkeypatch, mode: str = "print"):
+    from pcbgantry.job import PlanOptions, render_outputs, run_plan
+    from pcbgantry.machine import default_machine, from_dict
+    from pcbgantry.outputs import write_all
+
+    monkeypatch.setenv("PCBGANTRY_SERIAL", "1")  # everything in this process, where the patch is
+    m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}},
+                  base=default_machine())
+    job = run_plan([path], m, PlanOptions(mode=mode), figures=True)
+    write_all(str(tmp_path / "out"), render_outputs(job))
+    return job
+
+
+@pytest.mark.parametrize("board", ["chibi", "synthetic"])
+def test_print_plan_never_makes_the_union(tmp_path, monkeypatch, board):
+    """`plan` in print mode, outputs and figures included, on boards without clear runs: the
+    dark area's union is never made (the function that makes it raises)."""
+    import bench_plan
+
+    if board == "chibi":
+        p = str(corpus_file("kicad-older/chibi_2024-F.Cu.gbr"))
+    else:
+        p = str(tmp_path / "syn.gbr")
+        bench_plan.synthetic_gerber(Path(p), 300)
+    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    job = _plan_outputs(p, tmp_path, monkeypatch)
+    assert len(job.moves) > 0
+    layer = job.layers[0].source
+    assert isinstance(layer, Layer) and layer._dark is None
+    assert (tmp_path / "out" / "preview.png").exists() and (tmp_path / "out" / "summary.json").exists()
