@@ -6,6 +6,7 @@ stage reports, and writes OUTDIR (everything computed first, every file written 
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -29,7 +30,7 @@ ORDER_PATH_ROUNDS = 40_000
 # Work for the figures worker is pickled to it; above these sizes a child forked at that moment
 # (sharing the data copy-on-write) is cheaper.
 WORKER_MAX_POINTS = 2_000_000  # path vertices, for the coverage estimate
-WORKER_MAX_MOVES = 600_000  # moves, for the preview
+WORKER_MAX_MOVES = 10_000_000  # moves, for the preview (2.5 M moves pickle to 88 MB)
 CSV_CHILD_MIN_ROWS = 300_000  # moves.csv of more rows is formatted on another core
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
@@ -144,8 +145,16 @@ def _placed(paths: list, pl: Placement) -> list:
     n = np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths))
     xy = pl.apply(np.concatenate([p.coords for p in paths]))
     end = np.cumsum(n)
-    return [Path(xy[a:b], p.op, p.source, p.closed, p.tool_mm)
-            for p, a, b in zip(paths, (end - n).tolist(), end.tolist())]
+    # no cyclic garbage is made here: collections triggered by the new objects only cost time
+    # (60,000 paths: 0.21 s with the collector, 0.12 s without)
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        return [Path(xy[a:b], p.op, p.source, p.closed, p.tool_mm)
+                for p, a, b in zip(paths, (end - n).tolist(), end.tolist())]
+    finally:
+        if was:
+            gc.enable()
 
 
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
@@ -255,7 +264,7 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     stats by ``Job.collect_measurements``, which ``summary`` calls) and, in ``render_outputs``,
     draws the figures."""
     # forked first, while this process has one thread and before the data is large
-    worker = Worker(warm=warm_figures, lanes=2) if figures else None
+    worker = Worker(warm=warm_figures, lanes=3) if figures else None
     from .inputs import read_inputs
     from .planner import plan_moves
 
@@ -402,9 +411,9 @@ def import_for_figures() -> None:
 
 
 def warm_figures() -> None:
-    """What a figures worker does while it waits: import matplotlib and draw both figures once on
-    a tiny job (fonts, tick and colorbar machinery, the mathtext parser and Agg are set up on
-    first use, which costs as much again as a drawing)."""
+    """What a figures worker does while it waits: import matplotlib and draw the preview once on
+    a tiny job (fonts, text and Agg are set up on first use, which costs as much again as a
+    drawing)."""
     import_for_figures()
     import shapely
 
@@ -422,7 +431,7 @@ def warm_figures() -> None:
     plan = plan_moves(moves, default_machine())
     copper = [("copper_top", shapely.box(4, 4, 16, 6))]
     preview_png(PreviewData(copper, start, end, kind, np.asarray(plan.v_peak), "warm"))
-    profile_png(plan.take([showcase_move(plan)]))
+    # not profile.png: its warm drawing (0.3 s) costs more than it saves the real one (0.18 s)
 
 
 def preview_png(data) -> bytes:

@@ -6,6 +6,13 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# CI runs the property tests on a fixed seed (the same examples every run, so a failure there can
+# be reproduced); elsewhere every run draws new examples.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI", "") not in ("", "0", "false"):
+    settings.load_profile("ci")
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"

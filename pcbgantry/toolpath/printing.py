@@ -1014,7 +1014,7 @@ def ink_area(paths, pen: float, grid_size: float | None = 1e-4):
 
 
 def measure_coverage(dark, paths, pen: float, excluded=None, method: str = "raster",
-                     max_pixels: float = 3e6) -> dict:
+                     max_pixels: float | None = None) -> dict:
     """Coverage of the copper (less ``excluded``) by the ink, and spill of ink outside the copper.
 
     ``dark`` is the copper: a geometry, or polarity runs ``(is_dark, geoms)`` as
@@ -1023,11 +1023,16 @@ def measure_coverage(dark, paths, pen: float, excluded=None, method: str = "rast
     ``method="exact"`` unions the buffered strokes with shapely (seconds on a large board);
     ``"raster"`` renders copper and strokes (round caps and joins, antialiased) with Agg at a
     pixel of max(pen/8, what keeps the image under ``max_pixels``) and compares coverage per
-    pixel: within about 0.1 percent of exact on coverage (chibi, 0.05 mm pixel: 0.9973 against
-    0.9975; the synthetic board of 20,000 traces, 0.16 mm: 0.99999 against 0.9995), while its
-    spill has a floor of edge noise that grows with the pixel (0.015 percent of the copper area on
-    chibi, 1.5 percent on the synthetic board, both about 0.001 percent exact). Overlapping
-    primitives of the runs add up in antialiased edge pixels: copper +0.08 percent on chibi.
+    pixel: within about 0.1 percent of exact on coverage (chibi, 0.026 mm pixel: 0.99742 against
+    0.99752; the synthetic board of 20,000 traces, 0.082 mm: 0.99952 against 0.99946), while its
+    spill has a floor of edge noise that grows with the pixel (0.004 percent of the copper area on
+    chibi, 0.49 percent on the synthetic board, both about 0.001 percent exact; at 3e6 pixels,
+    0.16 mm, the synthetic board read 1.55 percent). Overlapping primitives of the runs add up in
+    antialiased edge pixels: copper +0.08 percent on chibi. 12e6 pixels cost about 180 MB.
+    By default ``max_pixels`` grows with the strokes' vertices (5 pixels a vertex, from 3e6 to
+    12e6), so the pixels cost about the same share of the estimate as the strokes: chibi's
+    0.1 M vertices get 3e6 (0.05 mm: 0.99732, spill 0.015 percent), the synthetic board's
+    2.4 M get 12e6.
     """
     if excluded is not None and excluded.is_empty:
         excluded = None
@@ -1143,6 +1148,8 @@ def _raster_coverage(runs, paths, pen, excluded, max_pixels):
         strokes, (px0, py0, px1, py1) = _stroke_path(xy, n)
         x0, y0, x1, y1 = min(x0, px0), min(y0, py0), max(x1, px1), max(y1, py1)
     x0, y0, x1, y1 = x0 - pen, y0 - pen, x1 + pen, y1 + pen
+    if max_pixels is None:
+        max_pixels = min(max(3e6, 5.0 * len(xy)), 12e6)
     res = max(pen / 8, float(np.sqrt((x1 - x0) * (y1 - y0) / max_pixels)))
     w, h = int(np.ceil((x1 - x0) / res)), int(np.ceil((y1 - y0) / res))
 
