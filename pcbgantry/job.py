@@ -31,7 +31,7 @@ ORDER_PATH_ROUNDS = 40_000
 # (sharing the data copy-on-write) is cheaper.
 WORKER_MAX_POINTS = 2_000_000  # path vertices, for the coverage estimate
 WORKER_MAX_MOVES = 10_000_000  # moves, for the preview (2.5 M moves pickle to 88 MB)
-CSV_CHILD_MIN_ROWS = 300_000  # moves.csv of more rows is formatted on another core
+CSV_CHILD_MIN_ROWS = 300_000  # tables of more rows are formatted in child processes
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
@@ -456,19 +456,23 @@ def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, ob
     from .outputs import json_text
     from .report.preview import preview_data
 
-    # the figures are drawn on another core while the tables are formatted here
+    # Large tables are formatted in children forked first (their text comes back through a
+    # memory file), then the figures are sent to the worker, which draws them meanwhile; small
+    # tables are formatted here while the figures are drawn.
+    big = len(job.moves) > CSV_CHILD_MIN_ROWS
+    moves_table = Pending(moves_csv, job.moves) if big else None
+    plan_table = Pending(plan_csv, job.plan) if big and job.plan is not None else None
     worker, job.worker = job.worker, None
     preview = _offload(worker, len(job.moves) <= WORKER_MAX_MOVES, preview_png, preview_data(job))
     profile = None
     if job.plan is not None and len(job.moves):
         profile = _offload(worker, True, profile_png, job.plan.take([showcase_move(job.plan)]))
-    # a large moves.csv is formatted in a child meanwhile (its text comes back by pipe)
-    moves_table = Pending(moves_csv, job.moves) if len(job.moves) > CSV_CHILD_MIN_ROWS else None
-    plan_table = plan_csv(job.plan) if job.plan is not None else None
+    if plan_table is None and job.plan is not None:
+        plan_table = Pending(plan_csv, job.plan, _deferred=True)
     files: list[tuple[str, bytes | str]] = [
         ("moves.csv", moves_table.result() if moves_table is not None else moves_csv(job.moves))]
     if plan_table is not None:
-        files.append(("plan.csv", plan_table))
+        files.append(("plan.csv", plan_table.result()))
     files.append(("preview.png", preview.result()))
     if profile is not None and (png := profile.result()) is not None:
         files.append(("profile.png", png))

@@ -42,8 +42,9 @@ def write_with(path: str | os.PathLike, write) -> None:
         raise
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    write_with(path, lambda fh: fh.write(data))
+def write_bytes_atomic(path: str | os.PathLike, data) -> None:
+    """``data``: bytes-like, or an object with ``write_to(binary_file)`` (parallel.MemoryFile)."""
+    write_with(path, data.write_to if hasattr(data, "write_to") else (lambda fh: fh.write(data)))
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:

@@ -134,11 +134,50 @@ class _Spilled:
     def __init__(self, size: int):
         self.size = size
 
-    def read(self, fd: int) -> memoryview:
-        """The result as a read-only view of the mapped file (bytes-like: len, ==, write, bytes())."""
+    def read(self, fd: int) -> "MemoryFile":
+        return MemoryFile(os.dup(fd), self.size)
+
+
+class MemoryFile:
+    """A large bytes result left in the memory file the child wrote: ``len``, ``bytes()``, ``==``
+    with bytes, ``view()`` (a mapped read-only memoryview) and ``write_to(fh)``, which copies it
+    into a file inside the kernel (os.sendfile: half the time of writing it from a mapping)."""
+
+    def __init__(self, fd: int, size: int):
+        self._fd, self._size = fd, size
+
+    def __len__(self) -> int:
+        return self._size
+
+    def __bytes__(self) -> bytes:
+        return os.pread(self._fd, self._size, 0) if self._size else b""
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, MemoryFile):
+            other = bytes(other)
+        return bytes(self) == other if isinstance(other, (bytes, bytearray, memoryview)) else NotImplemented
+
+    __hash__ = None
+
+    def view(self) -> memoryview:
         import mmap
 
-        return memoryview(mmap.mmap(fd, self.size, prot=mmap.PROT_READ))
+        return memoryview(mmap.mmap(self._fd, self._size, prot=mmap.PROT_READ))
+
+    def write_to(self, fh) -> None:
+        fh.flush()
+        out, done = fh.fileno(), 0
+        while done < self._size:
+            sent = os.sendfile(out, self._fd, done, self._size - done)
+            if sent == 0:
+                raise OSError("sendfile wrote nothing")
+            done += sent
+        os.lseek(out, 0, os.SEEK_END)
+
+    def __del__(self):
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
 
 
 def _spill(fd: int, value) -> _Spilled:

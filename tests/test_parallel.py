@@ -88,9 +88,14 @@ def test_large_bytes_results_come_back_whole_in_every_form_and_leave_no_descript
         got = Pending(lambda v=value: v).result()
         assert got == value and len(got) == len(value)
     got = Pending(lambda: data).result()
-    assert bytes(got) == data
+    assert bytes(got) == data and bytes(got.view()) == data
     write_bytes_atomic(tmp_path / "f.bin", got)  # what write_all does with a table
     assert (tmp_path / "f.bin").read_bytes() == data
+    with open(tmp_path / "g.bin", "wb") as fh:  # after what the file already holds
+        fh.write(b"head")
+        got.write_to(fh)
+        fh.write(b"tail")
+    assert (tmp_path / "g.bin").read_bytes() == b"head" + data + b"tail"
     del got
     assert _open_fds() == before
 
