@@ -264,7 +264,7 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     stats by ``Job.collect_measurements``, which ``summary`` calls) and, in ``render_outputs``,
     draws the figures."""
     # forked first, while this process has one thread and before the data is large
-    worker = Worker(warm=warm_figures, lanes=3) if figures else None
+    worker = Worker(warm=warm_figures, lanes=2) if figures else None
     from .inputs import read_inputs
     from .planner import plan_moves
 
