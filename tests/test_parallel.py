@@ -77,7 +77,6 @@ def _open_fds():
     return len(os.listdir("/proc/self/fd"))
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc to count descriptors")
 def test_large_bytes_results_come_back_whole_in_every_form_and_leave_no_descriptor(tmp_path):
     from pcbgantry.outputs import write_bytes_atomic
     from pcbgantry.parallel import SPILL_BYTES
