@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import textwrap
 
@@ -16,6 +17,8 @@ from . import __version__
 from .errors import InputError
 
 PROG = "pcbgantry"
+# what a command leaves to be dropped with the process, not freed object by object (see entry)
+_LEAVE_WITH_PROCESS: list = []
 
 
 def _offset(text: str) -> tuple[float, float]:
@@ -348,14 +351,13 @@ def cmd_plan(args) -> int:
     written = write_all(args.output, files)
     for w in job.warnings:
         print(f"{PROG}: warning: {w}", file=sys.stderr)
-    _print_plan_summary(job, written)
+    # what summary.json says (made once: 0.16 s on a board of 2.5 M moves)
+    _print_plan_summary(json.loads(dict(files)["summary.json"]), written)
+    _LEAVE_WITH_PROCESS.append((job, files))
     return 0
 
 
-def _print_plan_summary(job, written) -> None:
-    from .job import summary
-
-    s = summary(job)
+def _print_plan_summary(s: dict, written) -> None:
     print(f"{s['n_moves']} moves, placement offset {s['placement']['offset_mm'][0]:.3f}, "
           f"{s['placement']['offset_mm'][1]:.3f} mm" + (" mirrored in X" if s["placement"]["mirror_x"] else ""))
     for name, d in s["moves_by_kind"].items():
@@ -569,5 +571,21 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+def entry() -> None:
+    """The console script (and ``python -m pcbgantry``): ``main()``, then exit. After a command
+    that left its data in ``_LEAVE_WITH_PROCESS`` (plan: its files are written and closed), the
+    process ends at once with stdout and stderr flushed, rather than freeing that data one object
+    at a time and then finalising the interpreter (a board of 2.5 M moves: 0.35 s)."""
+    rc = main()
+    if _LEAVE_WITH_PROCESS:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except BrokenPipeError:
+            pass
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

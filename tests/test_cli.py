@@ -48,6 +48,12 @@ def test_plan_sample_board(tmp_path):
         assert (out / name).stat().st_size > 0
     s = json.loads((out / "summary.json").read_text())
     assert set(s["placement"]) == {"offset_mm", "mirror_x"}
+    # what was printed is what summary.json says, all of it (flushed before the quick exit)
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith(f"{s['n_moves']} moves, placement offset")
+    for name, d in s["moves_by_kind"].items():
+        assert any(l.split()[:2] == [name, str(d["count"])] for l in lines), name
+    assert lines[-1].startswith("wrote ") and lines[-1].endswith("summary.json")
     header = (out / "moves.csv").read_text().splitlines()[0]
     assert header == "index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source"
     assert not list(out.glob("*.tmp")) and not list(out.glob(".*"))

@@ -14,6 +14,31 @@ import numpy as np  # noqa: E402
 from ..movetable import KIND_NAMES  # noqa: E402
 
 REGION_COLOURS = {"accelerate": "#4C72B0", "blend": "#DD8452", "cruise": "#55A868", "decelerate": "#C44E52"}
+SUB_SCALE, SUB_DROP = 0.7, 0.25  # a subscript's size and how far it sits below the baseline, in font sizes
+
+
+def _advance_pt(text: str, size: float, style: str) -> float:
+    """Width of ``text`` set at ``size`` points in the default font (its ``style``), in points."""
+    from matplotlib.font_manager import FontProperties, findfont, get_font
+
+    font = get_font(findfont(FontProperties(style=style)))
+    font.set_size(size, 72)
+    font.set_text(text, 0.0)
+    return font.get_width_height()[0] / 64  # 26.6 fixed point
+
+
+def _symbol_label(ax, xy, runs, xytext, fontsize: float, **kw) -> None:
+    """Annotate ``xy`` with the runs ``(text, role)`` set one after another from ``xytext``
+    (offset points): role "var" an italic symbol, "sub" its subscript (smaller, lowered), "text"
+    plain. The paper's t_a, v_mp without mathtext, whose parser costs a quarter of a second on
+    first use, more than the rest of the figure."""
+    dx, dy = xytext
+    for text, role in runs:
+        size = fontsize * (SUB_SCALE if role == "sub" else 1.0)
+        style = "normal" if role == "text" else "italic"
+        y = dy - (SUB_DROP * fontsize if role == "sub" else 0.0)
+        ax.annotate(text, xy, xytext=(dx, y), textcoords="offset points", fontsize=size, style=style, **kw)
+        dx += _advance_pt(text, size, style)
 
 
 def profile_figure(plan, index: int, path, n_points: int = 400):
@@ -44,22 +69,22 @@ def profile_figure(plan, index: int, path, n_points: int = 400):
     t_b = starts[4]
     t_m = starts[2] if durs[2] == 0 else None
     v_b = float(p.v_peak[i] - p.accel[i] * p.blend_up[i] / 2)
-    for tt, lab in ((t_a, "$t_a$"), (t_b, "$t_b$")):
+    for tt, sub in ((t_a, "a"), (t_b, "b")):
         ax.axvline(tt, color="0.4", ls=":", lw=0.8)
-        ax.annotate(lab, (tt, 0), xytext=(2, 2), textcoords="offset points", fontsize=9)
+        _symbol_label(ax, (tt, 0), (("t", "var"), (sub, "sub")), (2, 2), 9)
     if t_m is not None and durs[1] + durs[3] > 0:
         ax.axvline(t_m, color="0.4", ls="--", lw=0.8)
-        ax.annotate("$t_m$", (t_m, 0), xytext=(2, 2), textcoords="offset points", fontsize=9)
+        _symbol_label(ax, (t_m, 0), (("t", "var"), ("m", "sub")), (2, 2), 9)
     ax.axhline(float(p.v_peak[i]), color="0.6", lw=0.6)
-    peak_name = "cruise" if durs[2] > 0 else "$v_{mp}$"
-    ax.annotate(f"{peak_name} = {p.v_peak[i]:.4g} mm/s", (0, float(p.v_peak[i])), xytext=(2, 3),
-                textcoords="offset points", fontsize=8)
+    value = f" = {p.v_peak[i]:.4g} mm/s"
+    peak = (("cruise" + value, "text"),) if durs[2] > 0 else (("v", "var"), ("mp", "sub"), (value, "text"))
+    _symbol_label(ax, (0, float(p.v_peak[i])), peak, (2, 3), 8)
     if durs[1] > 0:
         ax.plot([t_a], [v_b], "o", ms=4, color=REGION_COLOURS["blend"])
-        ax.annotate("$v_b$", (t_a, v_b), xytext=(-14, 4), textcoords="offset points", fontsize=9)
+        _symbol_label(ax, (t_a, v_b), (("v", "var"), ("b", "sub")), (-14, 4), 9)
     kind = KIND_NAMES[int(plan.kind[i])]
     ax.set_title(f"move {int(plan.index[i])} ({kind}): {plan.length[i]:.4g} mm in {T * 1e3:.4g} ms, "
-                 f"a = {p.accel[i]:.4g} mm/s$^2$, blend {plan.blend[i] * 1e3:.3g} ms", fontsize=9)
+                 f"a = {p.accel[i]:.4g} mm/s\u00b2, blend {plan.blend[i] * 1e3:.3g} ms", fontsize=9)
     ax.set_xlabel("t (s, from the move's start)")
     ax.set_ylabel("v (mm/s)")
     ax.set_xlim(0, max(T, 1e-12))
