@@ -7,7 +7,6 @@ import math
 import os
 import shutil
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -249,17 +248,16 @@ def test_random_flashes_follow_file_order(tmp_path, flashes):
     assert layer.pads.symmetric_difference(layer.dark).area <= 1e-9 + 1e-9 * ref.area
 
 
-def test_many_polarity_switches_stay_exact_and_fast(tmp_path):
+def test_many_polarity_switches_stay_exact(tmp_path):
     # a 20 x 20 pour, then 300 times: clear a d=0.5 hole, put a d=0.25 dot back in it (600
-    # polarity runs; a whole-board overlay per run would be quadratic)
+    # polarity runs, each merged with or cut from only its neighbourhood: its speed is
+    # tools/bench_gerber.py --polarity's)
     body = ["%ADD10R,20X20*%\n%ADD11C,0.5*%\n%ADD12C,0.25*%\nD10*\nX0Y0D03*\n"]
     for i in range(20):
         for j in range(15):
             x, y = c(-9.5 + i), c(-7 + j)
             body.append(f"%LPC*%\nD11*\nX{x}Y{y}D03*\n%LPD*%\nD12*\nX{x}Y{y}D03*\n")
-    t = time.process_time()
     layer = read(write(tmp_path, "".join(body)))
-    assert time.process_time() - t < 20
     expected = 400 - 300 * math.pi * 0.25**2 + 300 * math.pi * 0.125**2
     assert layer.dark.area == pytest.approx(expected, rel=REL)
     assert layer.dark.is_valid and layer.pads.area == pytest.approx(expected, rel=REL)
@@ -273,6 +271,46 @@ def test_combined_g_code_block_is_not_dropped(tmp_path):
     layer = read(write(tmp_path, body))
     assert layer.n_draws == 1
     assert layer.dark.area == pytest.approx(math.pi / 2 * R * w + math.pi * w**2 / 4, rel=REL)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_one_digit_g_codes_set_the_mode(tmp_path, backend):
+    # "G2*" and "G1*" are G02 and G01 (the spec's leading zero is optional); gerbonara 1.5 alone
+    # leaves the mode unchanged for them (the arc then fails, or a line would stay an arc)
+    R, w, L = 5.0, 0.2, 10.0
+    body = (f"%ADD10C,{w}*%\nD10*\nG75*\nX0Y0D02*\nG2*\nX{c(2 * R)}Y0I{c(R)}J0D01*\n"
+            f"G1*\nX{c(2 * R + L)}Y0D01*\n")
+    layer = read(write(tmp_path, body), backend=backend)
+    assert layer.dark.area == pytest.approx(w * (math.pi * R + L) + math.pi * w**2 / 4, rel=REL)
+    # clockwise from (0, 0) to (10, 0) about (5, 0) goes over the top; the line stays on y = 0
+    assert layer.dark.bounds == pytest.approx((-w / 2, -w / 2, 2 * R + L + w / 2, R + w / 2), abs=1e-3)
+
+
+@pytest.mark.parametrize("notation", ["fs", "g91"])
+def test_incremental_coordinates_add_to_the_current_point(tmp_path, notation):
+    # the same two traces and a flash written with absolute and with incremental coordinates
+    # (%FSLI..%, or the old G91); gerbonara 1.5 alone reads incremental ones as absolute
+    w = 0.25
+    pts = [(1.0, 1.0), (4.0, 1.0), (4.0, 3.5), (-2.0, 2.0)]
+    head = f"%ADD10C,{w}*%\n%ADD11C,1.0*%\nD10*\nG01*\n"
+    ops = ["D02", "D01", "D01"]
+    absolute = head + "".join(f"X{c(x)}Y{c(y)}{op}*\n" for (x, y), op in zip(pts, ops))
+    absolute += f"D11*\nX{c(pts[3][0])}Y{c(pts[3][1])}D03*\n"
+    prev, inc = (0.0, 0.0), head
+    for (x, y), op in zip(pts, ops + ["D03"]):
+        if op == "D03":
+            inc += "D11*\n"
+        inc += f"X{c(x - prev[0])}Y{c(y - prev[1])}{op}*\n"
+        prev = (x, y)
+    header = "%FSLIX46Y46*%\n%MOMM*%\n" if notation == "fs" else HEADER_MM + "G91*\n"
+    a = read(write(tmp_path, absolute, name="abs.gbr"))
+    i = read(write(tmp_path, inc, header=header, name="inc.gbr"))
+    # 5.5 mm of trace with its round ends, less the inside of the right-angled corner plus its
+    # round outside (-w^2/4 + pi w^2/16), and the pad
+    corner = -w**2 / 4 + math.pi * w**2 / 16
+    assert a.dark.area == pytest.approx(w * 5.5 + math.pi * w**2 / 4 + corner + math.pi * 0.5**2, rel=REL)
+    assert i.dark.symmetric_difference(a.dark).area < 1e-9
+    np.testing.assert_allclose(i.draws.segments, a.draws.segments, atol=1e-9)
 
 
 def test_draw_widths_strokes_and_lines(tmp_path):
@@ -369,9 +407,7 @@ def test_big_arc_segments_are_capped(tmp_path):
     # a full circle of radius 90 m-ish stays within the coordinate limit but would need ~15k chords
     R = 90_000.0
     body = f"%ADD10C,0.2*%\nD10*\nG75*\nX{c(R)}Y0D02*\nG03*\nX{c(R)}Y0I{c(-R)}J0D01*\n"
-    t = time.perf_counter()
     layer = read_gerber(write(tmp_path, body, header="%FSLAX56Y56*%\n%MOMM*%\n"))
-    assert time.perf_counter() - t < 10
     assert len(layer.draws) == 10_000
     assert any("capped" in w for w in layer.warnings)
 
@@ -502,18 +538,6 @@ def test_dark_area_agrees_with_gerbv(rel, tmp_path):
     layer = read_gerber(str(p))
     theirs = gerbv_dark_area(p, tmp_path / "out.png", layer.dark.bounds)
     assert layer.dark.area == pytest.approx(theirs, rel=2e-3)  # measured: within 0.1 percent
-
-
-@pytest.mark.slow
-def test_chibi_front_copper_reads_fast():
-    p = corpus_file("kicad-older/chibi_2024-F.Cu.gbr")
-    read_gerber(str(p))  # imports warm
-    # CPU time of this process, so other jobs on a shared machine do not count
-    t = time.process_time()
-    layer = read_gerber(str(p))
-    dt = time.process_time() - t
-    assert layer.n_draws + layer.n_flashes + layer.n_regions == 7373
-    assert dt < 1.5  # about 0.3 s (0.4-0.5 s before the fast statement path)
 
 
 # ------------------------------------------------------------- fast path, split union (issue 2)

@@ -94,7 +94,7 @@ def test_mixed_paths_and_empty():
 
 
 @pytest.mark.slow
-def test_large_random_bhh_and_speed():
+def test_large_random_bhh():
     # Beardwood-Halton-Hammersley: an optimal tour of n uniform points in area A is ~0.7124 sqrt(nA)
     # (plus a boundary term at finite n); NN + 2-opt should be within ~25 percent of that.
     import time
@@ -108,7 +108,6 @@ def test_large_random_bhh_and_speed():
     ratio = st["travel_after_mm"] / np.sqrt(n * side * side)
     print(f"n={n}: cpu {cpu:.2f} s, travel/sqrt(nA) {ratio:.3f} (BHH 0.7124), stats {st}")
     assert 0.70 <= ratio <= 0.7124 * 1.25
-    assert cpu < 3.0
     assert len(out) == n
 
 

@@ -4,7 +4,9 @@
                                  [--synthetic N] [--stages] [--reference] [--profile]
 
 Without files it times kicad-older/chibi_2024-F.Cu.gbr from ../shared/corpus (7,373 objects).
-``--synthetic N`` adds bench_plan's synthetic board of N traces (20,000 in issue 2). A read
+``--synthetic N`` adds bench_plan's synthetic board of N traces (20,000 in issue 2);
+``--polarity N`` a 20 x 20 mm pour with N clear holes each with a dark dot put back (2N polarity
+runs: tests/test_gerber.py checks its area). A read
 leaves the dark area's union to the first use of ``Layer.dark``: its time is shown apart
 ("union"; `plan` in print mode never makes it). ``--stages`` splits a gerbonara read into
 parsing (statements to features) and building (primitives and pad area), and the union;
@@ -18,6 +20,7 @@ the union uses longer).
 from __future__ import annotations
 
 import argparse
+import math
 import cProfile
 import os
 import pstats
@@ -81,12 +84,26 @@ def union_time(path: str, backend: str, repeat: int) -> tuple[float, float]:
     return min(wall), min(cpu)
 
 
+def polarity_gerber(path: Path, n: int) -> None:
+    """A 20 x 20 mm pour, then n times (on a grid): clear a d=0.5 hole, put a d=0.25 dot in it."""
+    c = lambda v: str(int(round(v * 1e6)))
+    cols = max(1, math.ceil(n ** 0.5))
+    pitch = 19.0 / cols
+    body = ["%FSLAX46Y46*%\n%MOMM*%\n%ADD10R,20X20*%\n%ADD11C,0.5*%\n%ADD12C,0.25*%\nD10*\nX0Y0D03*\n"]
+    for k in range(n):
+        x, y = c(-9.5 + pitch * (k % cols + 0.5)), c(-9.5 + pitch * (k // cols % cols + 0.5))
+        body.append(f"%LPC*%\nD11*\nX{x}Y{y}D03*\n%LPD*%\nD12*\nX{x}Y{y}D03*\n")
+    body.append("M02*\n")
+    path.write_text("".join(body))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("files", nargs="*")
     ap.add_argument("--backend", default="both", choices=["gerbonara", "pygerber", "both"])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--synthetic", type=int, default=0, metavar="N", help="add a synthetic board of N traces")
+    ap.add_argument("--polarity", type=int, default=0, metavar="N", help="add a pour with N clear/dark switches")
     ap.add_argument("--stages", action="store_true", help="parse and build times (gerbonara)")
     ap.add_argument("--reference", action="store_true", help="also gerbonara's own statement code")
     ap.add_argument("--profile", action="store_true", help="cProfile one read per file")
@@ -95,13 +112,17 @@ def main() -> None:
     from pcbgantry.board.gerber import read_gerber
 
     print("load average %.2f %.2f %.2f" % os.getloadavg())
-    files = args.files or ([] if args.synthetic else [str(CORPUS / "kicad-older" / "chibi_2024-F.Cu.gbr")])
+    files = args.files or ([] if args.synthetic or args.polarity else [str(CORPUS / "kicad-older" / "chibi_2024-F.Cu.gbr")])
     tmp = tempfile.TemporaryDirectory()
     if args.synthetic:
         import bench_plan
 
         p = Path(tmp.name) / f"synthetic-{args.synthetic}-F_Cu.gbr"
         bench_plan.synthetic_gerber(p, args.synthetic)
+        files.append(str(p))
+    if args.polarity:
+        p = Path(tmp.name) / f"polarity-{args.polarity}.gbr"
+        polarity_gerber(p, args.polarity)
         files.append(str(p))
     backends = ["gerbonara", "pygerber"] if args.backend == "both" else [args.backend]
     for f in files:

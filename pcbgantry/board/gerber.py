@@ -760,7 +760,7 @@ _COMBINED_G = re.compile(r"^(G0?[1-3]|G7[0145]|G9[01]|G5[45])(G\d.*)$", re.DOTAL
 
 # The fast path's statement: [G01|G02|G03] [X] [Y] [I] [J] D01|D02|D03, plain digits with an optional
 # sign, nothing else (no spaces, no decimal point). Anything else goes to gerbonara's own regexes.
-# (gerbonara 1.5 takes a one-digit G1/G2/G3 but does not change the mode for it: gerbonara's too.)
+# (a one-digit G1/G2/G3 goes to gerbonara's code, where _parse_coord reads it as G01/G02/G03.)
 _NUM = r"([+-]?\d{1,15})"
 _FAST_BODY = rf"(?:G0([123]))?(?:X{_NUM})?(?:Y{_NUM})?(?:I{_NUM})?(?:J{_NUM})?D0?([123])"
 _FAST_COORD = re.compile(_FAST_BODY + "$")
@@ -882,6 +882,19 @@ class _GerbonaraSink:
             f.region(segs, dark, line)
 
 
+_ONE_DIGIT_G = {"G1": "G01", "G2": "G02", "G3": "G03"}
+
+
+class _Groups:
+    """A regex match's groups, changed: what GerberParser._parse_coord reads of its match."""
+
+    def __init__(self, groups: tuple):
+        self._groups = groups
+
+    def groups(self) -> tuple:
+        return self._groups
+
+
 @functools.lru_cache(maxsize=1)
 def _gerbonara_parser_class():
     from gerbonara.rs274x import GerberParser
@@ -942,6 +955,28 @@ def _gerbonara_parser_class():
                     m = _COMBINED_G.match(cmd)
                 self.line = cmd
                 yield cmd
+
+        def _parse_coord(self, match):
+            # Two readings gerbonara 1.5 gets wrong, put right before its own code runs:
+            # a one-digit G1/G2/G3 (the spec's leading zero is optional: gerbonara matches them
+            # but leaves the mode as it was, so an arc after "G2*" fails and lines after "G1*"
+            # stay arcs), and incremental coordinates (%FS.I..%, G91), which it reads as
+            # absolute: each X/Y becomes the current point plus the offset, rounded to the
+            # format's decimals (the exact sum: every value is a whole number of those units).
+            g = match.groups()
+            if g[0] in _ONE_DIGIT_G:
+                g = (_ONE_DIGIT_G[g[0]],) + g[1:]
+            if self.file_settings.notation == "incremental" and (g[2] or g[4]):
+                fs = self.file_settings
+                dec = (fs.number_format or (2, 5))[1] or 5
+                p = self.graphics_state.point or (0.0, 0.0)
+                g = list(g)
+                for k, cur in ((1, p[0]), (3, p[1])):
+                    if g[k + 1]:
+                        d = fs.parse_gerber_value(g[k + 1])
+                        v = round((cur or 0.0) + (-d if g[k] else d), dec)
+                        g[k], g[k + 1] = ("-" if v < 0 else ""), f"{abs(v):.{dec}f}"
+            return super()._parse_coord(_Groups(tuple(g)))
 
         def _parse_region_start(self, match):
             super()._parse_region_start(match)
