@@ -259,12 +259,12 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     """Everything `pcbgantry plan` computes, in memory (nothing is written). With
     ``options.limit_by_motors`` the plan is re-timed so the motors can follow every move, keeping
     ``margin`` of their available torque. With ``figures`` (the outputs will be rendered) a worker
-    process starts at once (two lanes: the second forked from the first once warm): it imports
-    matplotlib while the board is read, then measures the coverage (collected into the layers'
-    stats by ``Job.collect_measurements``, which ``summary`` calls) and, in ``render_outputs``,
-    draws the figures."""
+    process starts at once and imports matplotlib while the board is read; then it forks a second
+    lane, which draws a tiny preview (to set up text and Agg) while the first measures the
+    coverage (collected into the layers' stats by ``Job.collect_measurements``, which
+    ``summary`` calls); in ``render_outputs`` the two draw the figures."""
     # forked first, while this process has one thread and before the data is large
-    worker = Worker(warm=warm_figures, lanes=2) if figures else None
+    worker = Worker(warm=worker_imports, lanes=2, warm_others=warm_figures) if figures else None
     from .inputs import read_inputs
     from .planner import plan_moves
 
@@ -402,12 +402,25 @@ def showcase_move(plan) -> int:
 
 def import_for_figures() -> None:
     """Import matplotlib (with Agg) before work is forked off to draw: a child that imports it
-    itself spends most of a second on that."""
+    itself spends most of a second on that. (Not pyplot: the figures are plain Figures.)"""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.pyplot  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+
+def worker_imports() -> None:
+    """import_for_figures in a figures worker, a process of its own, which draws no 3D axes:
+    there matplotlib.projections' import of mpl_toolkits.mplot3d (a tenth of the import's
+    0.6 s) is left out (matplotlib then only warns that 3D is not available)."""
+    import sys
+    import warnings
+
+    sys.modules.setdefault("mpl_toolkits.mplot3d", None)  # None: "import" raises ImportError
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Unable to import Axes3D")
+        import_for_figures()
 
 
 def warm_figures() -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterable
@@ -62,9 +63,9 @@ def figure_png(fig, tight: bool = True) -> bytes:
     # zlib level 1: a fifth of the default's time for files about a third larger
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight" if tight else None,
                 pil_kwargs={"compress_level": 1})
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
+    plt = sys.modules.get("matplotlib.pyplot")
+    if plt is not None:
+        plt.close(fig)  # a pyplot figure stays in pyplot's list until closed; others are not in it
     return buf.getvalue()
 
 

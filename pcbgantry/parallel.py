@@ -322,11 +322,13 @@ class _Lane:
 class Worker:
     """Forked children that first run ``warm()`` (imports, caches) and then the calls given to
     ``submit``, each lane one call after another, while the parent goes on. With ``lanes`` > 1
-    the first child forks the others once warm, so they start warm too. Where forking is not
+    the first child forks the others once warm, so they start warm too; each of those others
+    then runs ``warm_others()`` (warming that the first lane's calls do not need, so that lane
+    is free for them sooner) before taking calls. Where forking is not
     used (see ``can_fork``), a call runs in the caller when its result is asked for, as with
     ``Pending``. The children end when the worker is closed or collected, or the parent ends."""
 
-    def __init__(self, warm=None, lanes: int = 1):
+    def __init__(self, warm=None, lanes: int = 1, warm_others=None):
         self._lanes: list[_Lane] = []
         if not can_fork():
             return
@@ -352,6 +354,11 @@ class Worker:
                         (req_r, _), (_, res_w) = pipes[k]
                         _send(res_w, ("pid", os.getpid()))
                         try:
+                            if warm_others is not None:
+                                try:
+                                    warm_others()
+                                except Exception:
+                                    pass
                             _serve(req_r, res_w)
                         finally:
                             os._exit(0)

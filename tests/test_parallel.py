@@ -220,6 +220,35 @@ def test_two_lanes_start_warm_and_run_calls_side_by_side():
         w.close()
 
 
+OTHERS = {"by": None}
+
+
+def warm_other():
+    OTHERS["by"] = os.getpid()
+
+
+def who_warmed_other(x):
+    return OTHERS["by"], os.getpid(), x
+
+
+def test_other_lanes_run_their_own_warming_the_first_does_not():
+    w = parallel.Worker(warm=warm_here, lanes=2, warm_others=warm_other)
+    try:
+        a = w.submit(sleep_then, "a", 1.0)  # holds the first lane
+        b = w.submit(who_warmed_other, "b")  # so this goes to the second
+        ob, pb, _ = b.result()
+        assert a.result() == "a"
+        if w.forked:
+            assert ob == pb  # the second lane warmed itself, after it was forked
+            first = w.submit(who_warmed_other, "c")  # both idle: the first lane takes it
+            of, pf, _ = first.result()
+            assert of is None and pf == w._lanes[0].pid
+        else:  # no fork: calls run here, where no warming ran
+            assert ob is None
+    finally:
+        w.close()
+
+
 def test_a_busy_sibling_lane_is_killed_on_close():
     import time
 

@@ -5,13 +5,9 @@ v_b, v_mp marked. Matplotlib with the Agg backend (no display needed)."""
 from __future__ import annotations
 
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ..movetable import KIND_NAMES  # noqa: E402
+from ..movetable import KIND_NAMES
 
 REGION_COLOURS = {"accelerate": "#4C72B0", "blend": "#DD8452", "cruise": "#55A868", "decelerate": "#C44E52"}
 SUB_SCALE, SUB_DROP = 0.7, 0.25  # a subscript's size and how far it sits below the baseline, in font sizes
@@ -54,7 +50,13 @@ def profile_figure(plan, index: int, path, n_points: int = 400):
     t = np.linspace(0.0, T, n_points) if T > 0 else np.zeros(1)
     _, v, a, _ = p.evaluate(np.full(len(t), i), t)
 
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    # a plain Figure on an Agg canvas: pyplot's figure manager is not needed to save a file
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
     names = ("accelerate", "blend", "cruise", "blend", "decelerate")
     seen = set()
     for k, name in enumerate(names):
@@ -108,5 +110,7 @@ def speed_colours(plan, cmap: str = "viridis", vmax: float | None = None):
     with np.errstate(divide="ignore", invalid="ignore"):
         speed = np.where(plan.duration > 0, plan.length / plan.duration, 0.0)
     top = float(vmax) if vmax else (float(speed.max()) if len(speed) and speed.max() > 0 else 1.0)
+    import matplotlib
+
     rgba = matplotlib.colormaps[cmap](np.clip(speed / top, 0.0, 1.0))
     return speed, rgba
