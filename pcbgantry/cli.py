@@ -347,7 +347,7 @@ def cmd_plan(args) -> int:
     progress = _progress(args)
     job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress,
                    figures=True)
-    files = render_outputs(job, csv_trajectory=args.csv)
+    files = render_outputs(job, csv_trajectory=args.csv, outdir=args.output)
     written = write_all(args.output, files)
     for w in job.warnings:
         print(f"{PROG}: warning: {w}", file=sys.stderr)

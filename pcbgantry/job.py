@@ -7,6 +7,7 @@ stage reports, and writes OUTDIR (everything computed first, every file written 
 from __future__ import annotations
 
 import gc
+import io
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -308,20 +309,66 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
 # Outputs
 
 
-def moves_csv(moves: Moves) -> bytes:
-    """moves.csv: index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source."""
-    from .csvformat import Labels, csv_bytes
+def write_moves_csv(fh, moves: Moves) -> None:
+    """moves.csv to the binary file ``fh``: index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,
+    feed_mm_s,source."""
+    from .csvformat import Labels, write_csv
 
     n = len(moves)
     src = Labels(moves.sources, moves.source) if moves.sources else Labels([""], np.zeros(n, np.int64))
     cols = [np.arange(n), Labels(KIND_NAMES, moves.kind), *moves.start.T, *moves.end.T, moves.feed, src]
     # mm to the nanometre, trailing zeros dropped
-    return csv_bytes(MOVES_COLUMNS, cols, [0, None] + [6] * 7 + [None], trim_zeros=True)
+    write_csv(fh, MOVES_COLUMNS, cols, [0, None] + [6] * 7 + [None], trim_zeros=True)
+
+
+def moves_csv(moves: Moves) -> bytes:
+    """moves.csv as bytes."""
+    buf = io.BytesIO()
+    write_moves_csv(buf, moves)
+    return buf.getvalue()
 
 
 def plan_csv(plan) -> bytes:
     """plan.csv: one row per timed move (index,kind,t_start_s,duration_s,length_mm,...)."""
     return plan.csv_bytes()
+
+
+def _write_staged(staged, write, data) -> int:
+    """``write(fh, data)`` into a StagedFile (from a child: the file is shared); its size."""
+    with staged.open() as fh:
+        write(fh, data)
+        return fh.tell()
+
+
+def _bytes_of(write, data) -> bytes:
+    buf = io.BytesIO()
+    write(buf, data)
+    return buf.getvalue()
+
+
+class _Table:
+    """A table file's content on its way: formatted here when asked for if small; if large,
+    in a child forked now, into its StagedFile when ``staging`` is given (else into bytes)."""
+
+    def __init__(self, name: str, write, data, big: bool, staging):
+        self.write, self.data, self.staged, self.pending = write, data, None, None
+        if not big:
+            return
+        if staging is None:
+            self.pending = Pending(_bytes_of, write, data)
+            return
+        self.staged = staging.file(name)
+        self.pending = Pending(_write_staged, self.staged, write, data)
+
+    def content(self):
+        if self.pending is None:
+            return _bytes_of(self.write, self.data)
+        value = self.pending.result()
+        return self.staged if self.staged is not None else value
+
+
+def _write_plan_csv(fh, plan) -> None:
+    plan.write_csv(fh)
 
 
 def _lengths_by_kind(moves: Moves) -> dict:
@@ -463,29 +510,39 @@ def profile_png(plan) -> bytes | None:
     return None if fig is None else figure_png(fig, tight=False)
 
 
-def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, object]]:
-    """Every file of OUTDIR: (name, content), content being text, bytes, or a writer taking the
-    path (large arrays are written by their own module, also atomically)."""
+def render_outputs(job: Job, csv_trajectory: bool = False, outdir=None) -> list[tuple[str, object]]:
+    """Every file of OUTDIR: (name, content), content being text, bytes, a writer taking the
+    path (large arrays are written by their own module, also atomically) or, given ``outdir``,
+    a StagedFile already written there under a temporary name (``outputs.write_all`` renames
+    it into place; if this fails, nothing is left)."""
+    from .outputs import Staging
+
+    staging = Staging(outdir) if outdir is not None else None
+    try:
+        return _render_outputs(job, csv_trajectory, staging)
+    except BaseException:
+        if staging is not None:
+            staging.discard()
+        raise
+
+
+def _render_outputs(job: Job, csv_trajectory: bool, staging) -> list[tuple[str, object]]:
     from .outputs import json_text
     from .report.preview import preview_data
 
-    # Large tables are formatted in children forked first (their text comes back through a
-    # memory file), then the figures are sent to the worker, which draws them meanwhile; small
+    # Large tables are formatted in children forked first (into their files in OUTDIR, or into
+    # memory files), then the figures are sent to the worker, which draws them meanwhile; small
     # tables are formatted here while the figures are drawn.
     big = len(job.moves) > CSV_CHILD_MIN_ROWS
-    moves_table = Pending(moves_csv, job.moves) if big else None
-    plan_table = Pending(plan_csv, job.plan) if big and job.plan is not None else None
+    tables = [("moves.csv", _Table("moves.csv", write_moves_csv, job.moves, big, staging))]
+    if job.plan is not None:
+        tables.append(("plan.csv", _Table("plan.csv", _write_plan_csv, job.plan, big, staging)))
     worker, job.worker = job.worker, None
     preview = _offload(worker, len(job.moves) <= WORKER_MAX_MOVES, preview_png, preview_data(job))
     profile = None
     if job.plan is not None and len(job.moves):
         profile = _offload(worker, True, profile_png, job.plan.take([showcase_move(job.plan)]))
-    if plan_table is None and job.plan is not None:
-        plan_table = Pending(plan_csv, job.plan, _deferred=True)
-    files: list[tuple[str, bytes | str]] = [
-        ("moves.csv", moves_table.result() if moves_table is not None else moves_csv(job.moves))]
-    if plan_table is not None:
-        files.append(("plan.csv", plan_table.result()))
+    files: list[tuple[str, object]] = [(name, t.content()) for name, t in tables]
     files.append(("preview.png", preview.result()))
     if profile is not None and (png := profile.result()) is not None:
         files.append(("profile.png", png))

@@ -140,11 +140,19 @@ class Plan:
 
     def csv_bytes(self) -> bytes:
         """``table()`` as CSV (plan.csv), with the decimals of ``TABLE_DECIMALS``."""
-        from .csvformat import Labels, csv_bytes
+        import io
+
+        buf = io.BytesIO()
+        self.write_csv(buf)
+        return buf.getvalue()
+
+    def write_csv(self, fh) -> None:
+        """``csv_bytes()`` written to the binary file ``fh`` a block of rows at a time."""
+        from .csvformat import Labels, write_csv
 
         cols = self._table(Labels(KIND_NAMES, self.kind))  # kind as codes: no name per row
         decimals = [0, None] + [TABLE_DECIMALS.get(c, 6) for c in TABLE_COLUMNS[2:]]
-        return csv_bytes(TABLE_COLUMNS, [cols[c] for c in TABLE_COLUMNS], decimals, trim_zeros=True)
+        write_csv(fh, TABLE_COLUMNS, [cols[c] for c in TABLE_COLUMNS], decimals, trim_zeros=True)
 
     def to_csv(self, path) -> None:
         """Write ``table()`` as CSV (via a temporary name, then os.replace)."""

@@ -65,7 +65,7 @@ def run_case(files: list[str], outdir: str) -> dict:
     t0, c0 = time.perf_counter(), cpu()
     job = run_plan(files, m, PlanOptions(), figures=True)
     t1 = time.perf_counter()
-    write_all(outdir, render_outputs(job))
+    write_all(outdir, render_outputs(job, outdir=outdir))
     if job.worker is not None:
         job.worker.close()
     t2, c2 = time.perf_counter(), cpu()
