@@ -542,7 +542,12 @@ def _render_outputs(job: Job, csv_trajectory: bool, staging) -> list[tuple[str, 
     profile = None
     if job.plan is not None and len(job.moves):
         profile = _offload(worker, True, profile_png, job.plan.take([showcase_move(job.plan)]))
-    files: list[tuple[str, object]] = [(name, t.content()) for name, t in tables]
+    # small tables formatted here, then the summary (it waits for the coverage estimate), all
+    # while the figures are drawn and large tables written elsewhere
+    content = {name: t.content() for name, t in tables if t.pending is None}
+    summary_text = json_text(summary(job))
+    content.update((name, t.content()) for name, t in tables if t.pending is not None)
+    files: list[tuple[str, object]] = [(name, content[name]) for name, _ in tables]
     files.append(("preview.png", preview.result()))
     if profile is not None and (png := profile.result()) is not None:
         files.append(("profile.png", png))
@@ -553,7 +558,7 @@ def _render_outputs(job: Job, csv_trajectory: bool, staging) -> list[tuple[str, 
         files.append(("trajectory.npz", lambda path: save_npz(traj, path)))
         if csv_trajectory:
             files.append(("trajectory.csv", lambda path: to_csv(traj, path)))
-    files.append(("summary.json", json_text(summary(job))))
+    files.append(("summary.json", summary_text))
     if worker is not None:
         worker.close()
     return files

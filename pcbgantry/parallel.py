@@ -226,13 +226,41 @@ def _spool_dir() -> str | None:
     return "/dev/shm" if os.access("/dev/shm", os.W_OK) else None
 
 
+_OUT_OF_BAND_MIN = 1 << 16  # buffers (numpy arrays) at least this large skip the pickle stream
+_ALIGN = 64
+
+
 def _send(fd: int, obj) -> None:
-    """One message: its pickle inline, or the name of a file holding it (the reader removes it)."""
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    if len(data) > _INLINE_MAX:
+    """One message: its pickle inline, or the name of a file holding it (the reader removes it).
+    In a file, large buffers (pickle protocol 5, out of band) follow the pickle stream as they
+    are, and the reader maps the file and builds the arrays on the mapping: no copy of them into
+    the stream, no copy out of it (an 88 MB preview of 2.5 M moves: 0.9 s of the two processes'
+    time sending through pickled bytes)."""
+    big: list = []
+
+    def keep_in_band(buf) -> bool:
+        if buf.raw().nbytes < _OUT_OF_BAND_MIN:
+            return True
+        big.append(buf)
+        return False
+
+    data = pickle.dumps(obj, protocol=5, buffer_callback=keep_in_band)
+    if len(data) > _INLINE_MAX or big:
         h, name = tempfile.mkstemp(prefix="pcbgantry-", dir=_spool_dir())
         with os.fdopen(h, "wb") as fh:
+            # head: stream length, buffer count, then each buffer's offset and length
+            sizes = [b.raw().nbytes for b in big]
+            head_len = 16 + 16 * len(big)
+            offsets, pos = [], -(-(head_len + len(data)) // _ALIGN) * _ALIGN
+            for n in sizes:
+                offsets.append(pos)
+                pos += -(-n // _ALIGN) * _ALIGN
+            fh.write(struct.pack("<QQ", len(data), len(big)))
+            fh.write(b"".join(struct.pack("<QQ", o, n) for o, n in zip(offsets, sizes)))
             fh.write(data)
+            for b, o in zip(big, offsets):
+                fh.seek(o)
+                fh.write(b.raw())
         data = b"F" + name.encode()
     else:
         data = b"P" + data
@@ -252,6 +280,25 @@ def _read_exact(fd: int, n: int) -> bytes | None:
     return b"".join(parts)
 
 
+def _load_file(name: str):
+    """A message ``_send`` left in a file: mapped (private: the arrays built on it may be
+    written to, the file is not), the file removed at once."""
+    import mmap
+
+    try:
+        with open(name, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            mm = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY)
+    finally:
+        os.unlink(name)
+    view = memoryview(mm)
+    n_data, n_big = struct.unpack_from("<QQ", view, 0)
+    spans = [struct.unpack_from("<QQ", view, 16 + 16 * k) for k in range(n_big)]
+    head_len = 16 + 16 * n_big
+    data = view[head_len:head_len + n_data]
+    return pickle.loads(data, buffers=[view[o:o + n] for o, n in spans])
+
+
 def _receive(fd: int):
     """The next message, or raise EOFError when the other end has closed."""
     head = _read_exact(fd, 4)
@@ -261,12 +308,7 @@ def _receive(fd: int):
     if data is None:
         raise EOFError
     if data[:1] == b"F":
-        name = data[1:].decode()
-        try:
-            with open(name, "rb") as fh:
-                return pickle.loads(fh.read())
-        finally:
-            os.unlink(name)
+        return _load_file(data[1:].decode())
     return pickle.loads(data[1:])
 
 
