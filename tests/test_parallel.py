@@ -261,3 +261,26 @@ def test_a_busy_sibling_lane_is_killed_on_close():
     t0 = time.perf_counter()
     w.close()
     assert time.perf_counter() - t0 < 10
+
+
+def scale_in_place(a, b, k):
+    a *= k  # arrays built on the received mapping can be written to (the file is not)
+    return a, b[::2].copy(), float(a.sum())
+
+
+def test_large_arrays_travel_out_of_band_and_arrive_writable():
+    before = spool_files()
+    rng = np.random.default_rng(3)
+    a = rng.random((300_000, 2))  # 4.8 MB: after the pickle stream, mapped by the reader
+    b = rng.random(50_000)[::3]  # not contiguous: pickled in the stream
+    w = parallel.Worker()
+    try:
+        got, half, total = w.submit(scale_in_place, a, b, 2.0).result()
+        np.testing.assert_array_equal(got, a * 2.0)  # and back the same way
+        np.testing.assert_array_equal(half, b[::2])
+        assert total == pytest.approx(2.0 * a.sum())
+        got[0, 0] = -1.0  # the parent's copy is writable too
+        assert a[0, 0] != -1.0
+    finally:
+        w.close()
+    assert spool_files() <= before  # every spool file removed by its reader
