@@ -340,8 +340,9 @@ def _plan_options(args, **override):
 def cmd_plan(args) -> int:
     from . import machine as machine_mod
     from .job import render_outputs, run_plan
-    from .outputs import write_all
+    from .outputs import check_output_dir, write_all
 
+    check_output_dir(args.output)
     m = machine_mod.load(args.machine)
     opts = _plan_options(args, sample_rate_hz=args.sample_rate)
     progress = _progress(args)
@@ -398,8 +399,9 @@ def cmd_report(args) -> int:
     from . import machine as machine_mod
     from .analysis import analyse, is_plan_dir, load_plan_dir, report_files
     from .job import run_plan
-    from .outputs import write_all
+    from .outputs import check_output_dir, write_all
 
+    check_output_dir(args.output)
     m = machine_mod.load(args.machine)
     opts = _plan_options(args)
     if not 0 < args.margin <= 1:
@@ -482,8 +484,11 @@ def cmd_stream(args) -> int:
     from .can.session import source_for_job
     from .can.stream import StreamError, stream
     from .job import run_plan
-    from .outputs import write_text_atomic
+    from .outputs import check_output_file, write_text_atomic
 
+    for out in (args.json, args.log):
+        if out:
+            check_output_file(out)
     m = machine_mod.load(args.machine)
     if len(args.files) == 1 and is_plan_dir(args.files[0]):
         job = load_plan_dir(args.files[0], m)
@@ -567,8 +572,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:
-        return 0
+    except OSError as e:  # writing failed after the checks (disk full, a path the OS refuses)
+        if isinstance(e, BrokenPipeError):
+            return 0
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"{PROG}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
 
 
 def entry() -> None:

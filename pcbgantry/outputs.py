@@ -17,6 +17,33 @@ from typing import Iterable
 import numpy as np
 
 
+def check_output_dir(path: str | os.PathLike) -> None:
+    """Raise InputError, before any work, if ``path`` cannot be an output directory: it is a
+    file, or the nearest part of it that exists is not a directory this process may write in."""
+    from .errors import InputError
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError("is a file, not a directory (OUTDIR is a directory, made if missing)", str(p))
+    d = p
+    while not d.exists() and d != d.parent:
+        d = d.parent
+    if not d.is_dir():
+        raise InputError(f"{d} is a file: the directory cannot be made", str(p))
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise InputError(f"{d} is not writable", str(p))
+
+
+def check_output_file(path: str | os.PathLike) -> None:
+    """As check_output_dir, for an output file: not a directory, its directory writable."""
+    from .errors import InputError
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError("is a directory, not a file", str(p))
+    check_output_dir(p.parent if str(p.parent) else ".")
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

@@ -158,3 +158,21 @@ def test_kicad_board_from_corpus_plans(tmp_path):
     assert s["coverage"]["coverage"] == pytest.approx(tp["coverage"])
     assert s["coverage"]["spill"] == pytest.approx(tp["spill_fraction"])
     assert s["travel_ordering"]["after_mm"] <= s["travel_ordering"]["before_mm"]
+
+
+def test_outdir_that_cannot_be_a_directory(tmp_path):
+    # OUTDIR a file, or under one: bad input, said before any work is done
+    f = tmp_path / "notes.txt"
+    f.write_text("mine\n")
+    for out in (f, f / "out"):
+        r = run("plan", BLINKY, "-o", out, "--quiet")
+        assert_input_error(r, with_line=False)
+        assert str(f) in r.stderr and "is a file" in r.stderr
+    assert f.read_text() == "mine\n"
+
+
+def test_a_write_the_system_refuses_is_an_error_not_a_traceback(tmp_path):
+    # /proc takes no new directories (even for root, who passes the permission check)
+    r = run("plan", BLINKY, "-o", "/proc/pcbgantry-test/out", "--quiet")
+    assert r.returncode in (1, 2), (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and r.stderr.startswith("pcbgantry: error: "), r.stderr
