@@ -338,16 +338,25 @@ def _plan_options(args, **override):
 
 
 def cmd_plan(args) -> int:
-    from . import machine as machine_mod
-    from .job import render_outputs, run_plan
-    from .outputs import check_output_dir, write_all
+    from .figures import start_worker
 
-    check_output_dir(args.output)
-    m = machine_mod.load(args.machine)
-    opts = _plan_options(args, sample_rate_hz=args.sample_rate)
-    progress = _progress(args)
-    job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend, progress=progress,
-                   figures=True)
+    # the figures worker forked before anything heavy is imported here: its import of
+    # matplotlib then overlaps this process's own imports from the start
+    worker = start_worker()
+    try:
+        from . import machine as machine_mod
+        from .job import render_outputs, run_plan
+        from .outputs import check_output_dir, write_all
+
+        check_output_dir(args.output)
+        m = machine_mod.load(args.machine)
+        opts = _plan_options(args, sample_rate_hz=args.sample_rate)
+        progress = _progress(args)
+        job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
+                       progress=progress, figures=True, worker=worker)
+    except BaseException:
+        worker.close()
+        raise
     files = render_outputs(job, csv_trajectory=args.csv, outdir=args.output)
     written = write_all(args.output, files)
     for w in job.warnings:

@@ -20,6 +20,8 @@ from .errors import InputError
 from .machine import Machine, to_json_dict
 from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
 from .movetable import KIND_NAMES, Moves
+from .figures import (import_for_figures, preview_png, profile_png, showcase_move,  # noqa: F401
+                      start_worker, warm_figures)
 from .parallel import Pending, Worker
 from .progress import Progress, null_progress
 
@@ -256,16 +258,19 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
 
 def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind: str | None = None,
              gerber_backend: str = "gerbonara", progress: Progress | None = None,
-             margin: float | None = None, figures: bool = False) -> Job:
+             margin: float | None = None, figures: bool = False, worker: Worker | None = None) -> Job:
     """Everything `pcbgantry plan` computes, in memory (nothing is written). With
     ``options.limit_by_motors`` the plan is re-timed so the motors can follow every move, keeping
     ``margin`` of their available torque. With ``figures`` (the outputs will be rendered) a worker
     process starts at once and imports matplotlib while the board is read; then it forks a second
     lane, which draws a tiny preview (to set up text and Agg) while the first measures the
     coverage (collected into the layers' stats by ``Job.collect_measurements``, which
-    ``summary`` calls); in ``render_outputs`` the two draw the figures."""
+    ``summary`` calls); in ``render_outputs`` the two draw the figures. A ``worker`` from
+    ``figures.start_worker()`` may be given instead (the command line forks it before it
+    imports anything heavy)."""
     # forked first, while this process has one thread and before the data is large
-    worker = Worker(warm=worker_imports, lanes=2, warm_others=warm_figures) if figures else None
+    if worker is None and figures:
+        worker = start_worker()
     from .inputs import read_inputs
     from .planner import plan_moves
 
@@ -435,79 +440,6 @@ def summary(job: Job) -> dict:
     s["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
     s["machine_parameters"] = to_json_dict(job.machine)
     return s
-
-
-def showcase_move(plan) -> int:
-    """The move whose profile profile.png shows: the longest one that accelerates and decelerates
-    (so the paper's three regions are there), else the longest."""
-    L = np.asarray(plan.length)
-    full = (plan.profile.t_accel > 0) & (plan.profile.t_decel > 0)
-    if full.any():
-        return int(np.flatnonzero(full)[np.argmax(L[full])])
-    return int(np.argmax(L))
-
-
-def import_for_figures() -> None:
-    """Import matplotlib (with Agg) before work is forked off to draw: a child that imports it
-    itself spends most of a second on that. (Not pyplot: the figures are plain Figures.)"""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.figure  # noqa: F401
-
-
-def worker_imports() -> None:
-    """import_for_figures in a figures worker, a process of its own, which draws no 3D axes:
-    there matplotlib.projections' import of mpl_toolkits.mplot3d (a tenth of the import's
-    0.6 s) is left out (matplotlib then only warns that 3D is not available)."""
-    import sys
-    import warnings
-
-    sys.modules.setdefault("mpl_toolkits.mplot3d", None)  # None: "import" raises ImportError
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Unable to import Axes3D")
-        import_for_figures()
-
-
-def warm_figures() -> None:
-    """What a figures worker does while it waits: import matplotlib and draw the preview once on
-    a tiny job (fonts, text and Agg are set up on first use, which costs as much again as a
-    drawing)."""
-    import_for_figures()
-    import shapely
-
-    from .machine import default_machine
-    from .movetable import PLUNGE, PRINT, RETRACT, TRAVEL
-    from .planner import plan_moves
-    from .report.preview import PreviewData
-
-    start = np.array([[0, 0, 12], [5, 5, 12], [5, 5, 10], [15, 5, 10.0]])
-    end = np.array([[5, 5, 12], [5, 5, 10], [15, 5, 10], [15, 5, 12.0]])
-    kind = np.array([TRAVEL, PLUNGE, PRINT, RETRACT], dtype=np.int8)
-    n = len(kind)
-    moves = Moves(start, end, kind, np.full(n, 20.0), np.zeros(n, np.int32), np.full(n, np.inf), np.zeros(n),
-                  ["warm"])
-    plan = plan_moves(moves, default_machine())
-    copper = [("copper_top", shapely.box(4, 4, 16, 6))]
-    preview_png(PreviewData(copper, start, end, kind, np.asarray(plan.v_peak), "warm"))
-    # not profile.png: its warm drawing (0.3 s) costs more than it saves the real one (0.18 s)
-
-
-def preview_png(data) -> bytes:
-    from .outputs import figure_png
-    from .report.preview import preview_figure
-
-    return figure_png(preview_figure(data), tight=False)
-
-
-def profile_png(plan) -> bytes | None:
-    """profile.png of the showcase move; ``plan`` may be just that move (``Plan.take``)."""
-    from .outputs import figure_png
-    from .report.profile_plot import profile_figure
-
-    fig = profile_figure(plan, showcase_move(plan), None)
-    return None if fig is None else figure_png(fig, tight=False)
 
 
 def render_outputs(job: Job, csv_trajectory: bool = False, outdir=None) -> list[tuple[str, object]]:

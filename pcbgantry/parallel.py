@@ -27,8 +27,6 @@ import tempfile
 import threading
 import traceback
 
-import numpy as np
-
 
 def can_fork() -> bool:
     if os.environ.get("PCBGANTRY_SERIAL", "") not in ("", "0"):
@@ -484,9 +482,11 @@ class _Ticket:
 GEOS_SPLIT_MIN = 2000  # geometries below which a call is not worth a thread
 
 
-def geos_map(func, geoms: np.ndarray, *args, **kwargs) -> np.ndarray:
+def geos_map(func, geoms, *args, **kwargs):
     """``func(geoms, *args, **kwargs)`` for a vectorised shapely function, its two halves on two
     threads; array arguments as long as ``geoms`` are split with it, others passed whole."""
+    import numpy as np
+
     n = len(geoms)
     if n < GEOS_SPLIT_MIN or cores() < 2:
         return func(geoms, *args, **kwargs)
