@@ -20,8 +20,7 @@ from .errors import InputError
 from .machine import Machine, to_json_dict
 from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
 from .movetable import KIND_NAMES, Moves
-from .figures import (import_for_figures, preview_png, profile_png, showcase_move,  # noqa: F401
-                      start_worker, warm_figures)
+from .figures import import_for_figures, preview_png, profile_png, showcase_move, start_worker
 from .parallel import Pending, Worker
 from .progress import Progress, null_progress
 
@@ -328,9 +327,7 @@ def write_moves_csv(fh, moves: Moves) -> None:
 
 def moves_csv(moves: Moves) -> bytes:
     """moves.csv as bytes."""
-    buf = io.BytesIO()
-    write_moves_csv(buf, moves)
-    return buf.getvalue()
+    return _bytes_of(write_moves_csv, moves)
 
 
 def plan_csv(plan) -> bytes:

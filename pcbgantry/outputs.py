@@ -14,8 +14,6 @@ import tempfile
 from pathlib import Path
 from typing import Iterable
 
-import numpy as np
-
 
 def check_output_dir(path: str | os.PathLike) -> None:
     """Raise InputError, before any work, if ``path`` cannot be an output directory: it is a

@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
 
-    from pcbgantry.job import warm_figures
+    from pcbgantry.figures import warm_figures
     from pcbgantry.outputs import figure_png
     from pcbgantry.report import preview as new
 
