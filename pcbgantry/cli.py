@@ -598,8 +598,14 @@ def entry() -> None:
     if _LEAVE_WITH_PROCESS:
         try:
             sys.stdout.flush()
-            sys.stderr.flush()
         except BrokenPipeError:
+            pass
+        except OSError as e:  # stdout on a full disk, say: what the normal exit would say
+            print(f"{PROG}: error: stdout: {e.strerror or e}", file=sys.stderr)
+            rc = rc or 1
+        try:
+            sys.stderr.flush()
+        except OSError:
             pass
         os._exit(rc)
     sys.exit(rc)

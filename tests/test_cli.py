@@ -176,3 +176,15 @@ def test_a_write_the_system_refuses_is_an_error_not_a_traceback(tmp_path):
     r = run("plan", BLINKY, "-o", "/proc/pcbgantry-test/out", "--quiet")
     assert r.returncode in (1, 2), (r.stdout, r.stderr)
     assert "Traceback" not in r.stderr and r.stderr.startswith("pcbgantry: error: "), r.stderr
+
+
+def test_stdout_on_a_full_disk_is_an_error_not_a_traceback(tmp_path):
+    # the summary cannot be printed: said on stderr, exit 1; the files are written all the same
+    out = tmp_path / "out"
+    with open("/dev/full", "w") as full:
+        r = subprocess.run([sys.executable, "-m", "pcbgantry", "plan", str(BLINKY), "-o", str(out)],
+                           stdout=full, stderr=subprocess.PIPE, text=True)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr and "pcbgantry: error: " in r.stderr
+    assert "No space left on device" in r.stderr
+    assert (out / "summary.json").stat().st_size > 0
