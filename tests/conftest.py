@@ -1,4 +1,5 @@
-"""Shared test fixtures: where the real-world corpus lives (../shared/corpus beside the clone)."""
+"""Shared test fixtures: the vendored real-world corpus (tests/data/corpus) and the rule for tests
+that need system packages (the SocketCAN VM, gerbv)."""
 
 from __future__ import annotations
 
@@ -16,17 +17,36 @@ if os.environ.get("CI", "") not in ("", "0", "false"):
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"
-CORPUS = Path(os.environ.get("PCBGANTRY_CORPUS", ROOT.parent / "shared" / "corpus"))
+# Board files and G-code from real CAD/CAM tools, each folder with its licence note (test data,
+# not in the wheel). A test that names a file of it fails when the file is missing.
+CORPUS = ROOT / "tests" / "data" / "corpus"
+INSTALL_VM_DEPS = "tools/install-vm-deps.sh"
 
 
 def corpus_file(rel: str) -> Path:
-    """The corpus file at ``rel`` (relative to shared/corpus); skips the test when it is absent."""
+    """The vendored corpus file (or folder) at ``rel``, relative to tests/data/corpus."""
     p = CORPUS / rel
-    if not p.exists():
-        pytest.skip(f"corpus file {rel} is absent from shared/corpus")
+    assert p.exists(), f"corpus file {rel} is missing from tests/data/corpus"
     return p
+
+
+def corpus_files(pattern: str = "**/*") -> list[Path]:
+    """Every vendored corpus file matching ``pattern`` (a glob below tests/data/corpus)."""
+    return sorted(p for p in CORPUS.glob(pattern) if p.is_file())
 
 
 @pytest.fixture
 def corpus():
     return corpus_file
+
+
+def require_system(what: str, problem: str | None) -> None:
+    """For a test that needs system packages (the SocketCAN VM harness, gerbv): ``problem`` is
+    None when they are there. Without them the test skips, saying how to install them, unless
+    PCBGANTRY_REQUIRE_VM=1 (set by .ci/run), where it fails: CI must run every such test."""
+    if problem is None:
+        return
+    msg = f"{what} unavailable ({problem}): run `sudo {INSTALL_VM_DEPS}` to enable"
+    if os.environ.get("PCBGANTRY_REQUIRE_VM") == "1":
+        pytest.fail(f"PCBGANTRY_REQUIRE_VM=1 and {msg}", pytrace=False)
+    pytest.skip(msg)

@@ -15,7 +15,7 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import CORPUS, corpus_file
+from conftest import CORPUS, corpus_file, corpus_files, require_system
 from pcbgantry.board.gerber import read_gerber
 from pcbgantry.errors import InputError
 
@@ -465,16 +465,26 @@ def test_gerbonara_reads_every_corpus_gerber(rel):
         assert (layer.draws.lines > 0).all()
 
 
-def test_corpus_has_all_eleven_folders():
-    corpus_file("")  # skips when ../shared/corpus is absent
-    folders = {rel.split("/")[0] for rel in CORPUS_GERBERS}
-    assert len(folders) == 11
+def test_corpus_gerbers_are_every_vendored_gerber():
+    """CORPUS_GERBERS is every Gerber of tests/data/corpus, from all eleven folders: a test over
+    the list cannot pass by finding fewer files."""
+    from pcbgantry.board.detect import detect_kind
+
+    found = set()
+    for p in corpus_files("*/*"):  # the folders' files (the top README quotes Gerber statements)
+        try:
+            if detect_kind(str(p), p.read_text(errors="replace")[:65536]) == "gerber":
+                found.add(str(p.relative_to(CORPUS)))
+        except InputError:  # READMEs, licences, pcb2gcode's millproject
+            pass
+    assert found == set(CORPUS_GERBERS)
+    assert len({rel.split("/")[0] for rel in CORPUS_GERBERS}) == 11
 
 
 @pytest.mark.slow
 def test_backends_agree_on_dark_area():
     """Every corpus Gerber and pygerber example both backends parse: dark areas within 0.5 %."""
-    files = [CORPUS / rel for rel in CORPUS_GERBERS if (CORPUS / rel).exists()] + _pygerber_examples()
+    files = [corpus_file(rel) for rel in CORPUS_GERBERS] + _pygerber_examples()
     compared, refused, rows = 0, [], []
     for p in files:
         try:
@@ -498,7 +508,12 @@ def test_backends_agree_on_dark_area():
             assert a.dark.symmetric_difference(b.dark).area <= 1e-2 * ref, rows[-1]
         assert len(a.draws) == len(b.draws) and a.n_flashes == b.n_flashes
     print("\n".join(rows + refused))
-    assert compared >= 10
+    # pygerber 2.4.3 fails on Allegro's several statements per block and EAGLE 9's X2 comments
+    # (measured, see the corpus README); every other vendored Gerber is compared
+    assert sorted(refused) == ["gerbonara: ucamco_ex_2_shapes.grb", "pygerber: copper_bottom.gbr",
+                               "pygerber: copper_top.gbr", "pygerber: l1_primary.art",
+                               "pygerber: l4_secondary.art", "pygerber: profile.gbr"]
+    assert compared == len(files) - len(refused)
 
 
 # copper layers from ten CAD tools (gerbv draws zero-width outline strokes as hairlines, so
@@ -529,11 +544,7 @@ def gerbv_dark_area(path: Path, out: Path, bounds) -> float:
 @pytest.mark.parametrize("rel", GERBV_FILES)
 def test_dark_area_agrees_with_gerbv(rel, tmp_path):
     """gerbv (libgerbv, what pcb2gcode reads Gerbers with) is the field's reference renderer."""
-    if shutil.which("gerbv") is None:
-        # CI installs it (.ci/run); elsewhere it is an optional reference
-        if os.environ.get("CI"):
-            pytest.fail("gerbv is not installed: .ci/run installs the Debian package gerbv")
-        pytest.skip("gerbv is not installed (Debian package gerbv)")
+    require_system("gerbv (the reference renderer)", None if shutil.which("gerbv") else "gerbv not installed")
     p = corpus_file(rel)
     layer = read_gerber(str(p))
     theirs = gerbv_dark_area(p, tmp_path / "out.png", layer.dark.bounds)

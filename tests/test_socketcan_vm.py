@@ -3,8 +3,8 @@ independent capture with can-utils' candump.
 
 These tests boot qemu (TCG): 6-40 s per boot depending on host load, the file 2-5 min.
 Dependencies: tools/install-vm-deps.sh.
-When they are missing the tests FAIL, unless PCBGANTRY_NO_VM=1 is set (then they skip):
-a CI that forgot the install step must not pass silently.
+When they are missing the tests skip, saying how to install them; with PCBGANTRY_REQUIRE_VM=1
+(set by .ci/run) they fail instead, so a CI that forgot the install step cannot pass silently.
 
 Helpers for further VM tests: ``run_in_vm(cmd, timeout) -> (rc, out_dir)``,
 ``parse_candump_log(path)``, ``console_tail(out_dir)``; inside the guest
@@ -27,6 +27,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import require_system
+
 pytestmark = pytest.mark.vm
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,21 +43,12 @@ _vm_checked: str | None = None
 
 
 def require_vm() -> None:
-    """Fail (or skip with PCBGANTRY_NO_VM=1) when the VM harness cannot run here."""
+    """Skip (fail with PCBGANTRY_REQUIRE_VM=1) when the VM harness cannot run here."""
     global _vm_checked
-    if os.environ.get("PCBGANTRY_NO_VM") == "1":
-        pytest.skip("PCBGANTRY_NO_VM=1: SocketCAN VM tests disabled")
     if _vm_checked is None:
         r = subprocess.run([sys.executable, str(HARNESS), "--check"], capture_output=True, text=True)
         _vm_checked = "" if r.returncode == 0 and shutil.which("candump") else (r.stdout + r.stderr).strip() or "candump missing"
-    if _vm_checked:
-        pytest.fail(
-            "SocketCAN VM harness dependencies are missing:\n"
-            f"{_vm_checked}\n"
-            f"Install them with `{INSTALL.relative_to(ROOT)}` (Debian/Ubuntu, root or sudo), "
-            "or set PCBGANTRY_NO_VM=1 to skip the VM tests.",
-            pytrace=False,
-        )
+    require_system("SocketCAN VM", " ".join(_vm_checked.split())[:300] or None)
 
 
 def run_in_vm(

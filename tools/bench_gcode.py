@@ -24,7 +24,7 @@ import _checkout  # noqa: F401, E402 - this checkout first on sys.path
 from pcbgantry.board.gcode import parse_gcode, read_gcode
 
 ROOT = Path(__file__).resolve().parents[1]
-CORPUS = Path(os.environ.get("PCBGANTRY_CORPUS", ROOT.parent / "shared" / "corpus"))
+CORPUS = ROOT / "tests" / "data" / "corpus"
 
 
 def rss_mb() -> float:

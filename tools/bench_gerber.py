@@ -3,7 +3,7 @@
     python tools/bench_gerber.py [FILE ...] [--backend gerbonara|pygerber|both] [--repeat N]
                                  [--synthetic N] [--stages] [--reference] [--profile]
 
-Without files it times kicad-older/chibi_2024-F.Cu.gbr from ../shared/corpus (7,373 objects).
+Without files it times kicad-older/chibi_2024-F.Cu.gbr from tests/data/corpus (7,373 objects).
 ``--synthetic N`` adds bench_plan's synthetic board of N traces (20,000 in issue 2);
 ``--polarity N`` a 20 x 20 mm pour with N clear holes each with a dark dot put back (2N polarity
 runs: tests/test_gerber.py checks its area). A read
@@ -31,7 +31,7 @@ from pathlib import Path
 import _checkout  # noqa: F401 - this checkout first on sys.path
 
 ROOT = Path(__file__).resolve().parents[1]
-CORPUS = Path(os.environ.get("PCBGANTRY_CORPUS", ROOT.parent / "shared" / "corpus"))
+CORPUS = ROOT / "tests" / "data" / "corpus"
 
 
 def best(fn, repeat: int) -> tuple[float, float, object]:

@@ -23,7 +23,7 @@ from pathlib import Path
 import _checkout  # noqa: F401 - this checkout first on sys.path
 
 ROOT = Path(__file__).resolve().parents[1]
-CORPUS = Path(os.environ.get("PCBGANTRY_CORPUS", ROOT.parent / "shared" / "corpus"))
+CORPUS = ROOT / "tests" / "data" / "corpus"
 
 
 def synthetic_gerber(path: Path, n_traces: int, seed: int = 1) -> None:

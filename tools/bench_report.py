@@ -18,7 +18,7 @@ from pathlib import Path
 
 import _checkout  # noqa: F401 - this checkout first on sys.path
 
-CORPUS_BOARD = Path(__file__).resolve().parents[1] / ".." / "shared" / "corpus" / "kicad-older" / "chibi_2024-F.Cu.gbr"
+CORPUS_BOARD = Path(__file__).resolve().parents[1] / "tests" / "data" / "corpus" / "kicad-older" / "chibi_2024-F.Cu.gbr"
 
 
 def cpu_s() -> float:

@@ -30,7 +30,7 @@ from pcbgantry.board.layer import Draws, Layer
 from pcbgantry.toolpath import isolation_paths, order_paths, print_paths
 
 ROOT = FsPath(__file__).resolve().parents[1]
-CHIBI = ROOT.parent / "shared" / "corpus" / "kicad-older" / "chibi_2024-F.Cu.gbr"
+CHIBI = ROOT / "tests" / "data" / "corpus" / "kicad-older" / "chibi_2024-F.Cu.gbr"
 
 
 def synthetic_board(n_traces: int, seed: int = 1) -> Layer:

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Install what tools/socketcan-vm needs, idempotently:
-#   - Debian packages: qemu-system-x86 busybox-static can-utils kmod cpio
+#   - Debian packages: qemu-system-x86 busybox-static can-utils kmod cpio, and gerbv (the
+#     reference Gerber renderer some tests compare with)
 #   - a Debian kernel (the versioned package that linux-image-amd64 depends on),
 #     unpacked into the cache with only the modules the VM needs (+ their deps).
 #
@@ -10,7 +11,7 @@
 set -euo pipefail
 
 CACHE="${PCBGANTRY_VM_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/pcbgantry-vm}"
-PKGS=(qemu-system-x86 busybox-static can-utils kmod cpio)
+PKGS=(qemu-system-x86 busybox-static can-utils kmod cpio gerbv)
 # Modules wanted in the guest (dependencies are resolved from modules.dep).
 WANT_MODULES=(virtio_pci virtio_net 9pnet_virtio 9p can can-raw can-bcm can-gw vcan vxcan overlay)
 
