@@ -17,8 +17,6 @@ from . import __version__
 from .errors import InputError
 
 PROG = "pcbgantry"
-# what a command leaves to be dropped with the process, not freed object by object (see entry)
-_LEAVE_WITH_PROCESS: list = []
 
 
 def _offset(text: str) -> tuple[float, float]:
@@ -338,32 +336,21 @@ def _plan_options(args, **override):
 
 
 def cmd_plan(args) -> int:
-    from .figures import start_worker
+    from . import machine as machine_mod
+    from .job import render_outputs, run_plan
+    from .outputs import check_output_dir, write_all
 
-    # the figures worker forked before anything heavy is imported here: its import of
-    # matplotlib then overlaps this process's own imports from the start
-    worker = start_worker()
-    try:
-        from . import machine as machine_mod
-        from .job import render_outputs, run_plan
-        from .outputs import check_output_dir, write_all
-
-        check_output_dir(args.output)
-        m = machine_mod.load(args.machine)
-        opts = _plan_options(args, sample_rate_hz=args.sample_rate)
-        progress = _progress(args)
-        job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
-                       progress=progress, figures=True, worker=worker)
-    except BaseException:
-        worker.close()
-        raise
-    files = render_outputs(job, csv_trajectory=args.csv, outdir=args.output)
+    check_output_dir(args.output)
+    m = machine_mod.load(args.machine)
+    opts = _plan_options(args, sample_rate_hz=args.sample_rate)
+    job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
+                   progress=_progress(args))
+    files = render_outputs(job, csv_trajectory=args.csv)
     written = write_all(args.output, files)
     for w in job.warnings:
         print(f"{PROG}: warning: {w}", file=sys.stderr)
     # what summary.json says (made once: 0.16 s on a board of 2.5 M moves)
     _print_plan_summary(json.loads(dict(files)["summary.json"]), written)
-    _LEAVE_WITH_PROCESS.append((job, files))
     return 0
 
 
@@ -590,24 +577,16 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> None:
-    """The console script (and ``python -m pcbgantry``): ``main()``, then exit. After a command
-    that left its data in ``_LEAVE_WITH_PROCESS`` (plan: its files are written and closed), the
-    process ends at once with stdout and stderr flushed, rather than freeing that data one object
-    at a time and then finalising the interpreter (a board of 2.5 M moves: 0.35 s)."""
+    """The console script (and ``python -m pcbgantry``)."""
     rc = main()
-    if _LEAVE_WITH_PROCESS:
-        try:
-            sys.stdout.flush()
-        except BrokenPipeError:
-            pass
-        except OSError as e:  # stdout on a full disk, say: what the normal exit would say
+    try:
+        sys.stdout.flush()
+    except OSError as e:  # a closed pipe, or stdout on a full disk
+        if not isinstance(e, BrokenPipeError):
             print(f"{PROG}: error: stdout: {e.strerror or e}", file=sys.stderr)
             rc = rc or 1
-        try:
-            sys.stderr.flush()
-        except OSError:
-            pass
-        os._exit(rc)
+        # what is left in the buffer goes nowhere, so the interpreter's own flush at exit is quiet
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     sys.exit(rc)
 
 

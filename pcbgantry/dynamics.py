@@ -47,7 +47,6 @@ from .bondgraph.equations import InverseModel, LinearModel, collect_linear
 from .errors import InputError
 from .machine import Machine
 from .motors import available_torque
-from .parallel import Pending
 
 # ------------------------------------------------------------------------------------------------
 # Numerical settings (the physical parameters are all in the machine file)
@@ -1582,11 +1581,8 @@ def simulate(machine: Machine, t, q_target, motor_model: str = "servo", gains: d
                 return Y, None, F
             return kn.run(qt[1:, a])
 
-        # the stepper's sub-step loop is Python floats (GIL-bound): X runs in a forked child
-        # while Y and Z run here (the axes are independent)
-        first = Pending(run_axis, 0) if motor_model == "stepper" else None
-        for a in (1, 2, 0):
-            Y, L, F = first.result() if (a == 0 and first is not None) else run_axis(a)
+        for a in range(3):  # the axes are independent
+            Y, L, F = run_axis(a)
             if L is not None:
                 lost[1:, a] = L
             for c, key in enumerate(("q", "qd", "torque_Nm", "current_A")):

@@ -20,8 +20,6 @@ from .errors import InputError
 from .machine import Machine, to_json_dict
 from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
 from .movetable import KIND_NAMES, Moves
-from .figures import import_for_figures, preview_png, profile_png, showcase_move, start_worker
-from .parallel import Pending, Worker
 from .progress import Progress, null_progress
 
 PLAN_FORMAT = "pcbgantry-plan/1"
@@ -29,11 +27,6 @@ MODES = ("print", "isolate")
 # 2-opt rounds are bounded by work, not time, so a plan does not depend on the machine's speed:
 # at most this many path-rounds (a round costs about the same per path), at least one round.
 ORDER_PATH_ROUNDS = 40_000
-# Work for the figures worker is pickled to it; above these sizes a child forked at that moment
-# (sharing the data copy-on-write) is cheaper.
-WORKER_MAX_POINTS = 2_000_000  # path vertices, for the coverage estimate
-WORKER_MAX_MOVES = 10_000_000  # moves, for the preview (2.5 M moves pickle to 88 MB)
-CSV_CHILD_MIN_ROWS = 300_000  # tables of more rows are formatted in child processes
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
@@ -65,7 +58,6 @@ class LayerJob:
     travel: dict = field(default_factory=dict)
     first_move: int = 0
     n_moves: int = 0
-    measuring: Pending | None = field(default=None, repr=False)  # stats still being measured
 
 
 @dataclass
@@ -80,14 +72,6 @@ class Job:
     timings_s: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     limit_report: dict | None = None  # what --limit-by-motors changed
-    worker: Worker | None = field(default=None, repr=False)  # draws the figures (see run_plan)
-
-    def collect_measurements(self) -> None:
-        """Wait for the layers' measurements still running elsewhere (coverage) into their stats."""
-        for lj in self.layers:
-            if lj.measuring is not None:
-                pending, lj.measuring = lj.measuring, None
-                lj.stats.update(pending.result())
 
 
 def _board_bounds(layers: list[Layer]) -> tuple | None:
@@ -116,24 +100,12 @@ def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimat
 
     t = machine.tool
     if op == "print":
-        return print_paths(layer, t.pen_width_mm, coverage=COVERAGE_MODES[coverage], defer_coverage=True)
+        return print_paths(layer, t.pen_width_mm, coverage=COVERAGE_MODES[coverage])
     if op == "isolate":
         return isolation_paths(layer, t.isolation_tool_diameter_mm, t.isolation_passes, t.isolation_overlap)
     if op == "drill":
         return drill_paths(layer)
     return outline_paths(layer, t.outline_tool_diameter_mm)
-
-
-def _offload(worker: Worker | None, small: bool, fn, *args, preimport: bool = True) -> Pending:
-    """``fn(*args)`` on another core: in the warm worker when the arguments are small enough to
-    pickle cheaply, else in a child forked now, which shares them (with ``preimport``
-    matplotlib is imported here first, where the child's result is awaited next; else the child
-    imports what it needs while this process goes on)."""
-    if worker is not None and small:
-        return worker.submit(fn, *args)
-    if preimport:
-        import_for_figures()
-    return Pending(fn, *args)
 
 
 def _placed(paths: list, pl: Placement) -> list:
@@ -160,10 +132,8 @@ def _placed(paths: list, pl: Placement) -> list:
 
 
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
-                timings: dict | None = None, worker: Worker | None = None,
-                ) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
-    """Toolpaths and placement for every input, then the move table (checked against travel).
-    The coverage estimate runs in ``worker`` when given, else in a forked child."""
+                timings: dict | None = None) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
+    """Toolpaths and placement for every input, then the move table (checked against travel)."""
     from .toolpath import order_paths
 
     progress = progress or null_progress()
@@ -209,11 +179,6 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         t0 = time.perf_counter()
         progress.stage(f"toolpaths {op}")
         tp = _toolpaths(layer, op, machine, options.coverage)
-        # the coverage estimate feeds only the summary: it runs on another core meanwhile
-        measuring = None
-        if tp.measure is not None:
-            n_points = sum(len(p.coords) for p in tp.paths)
-            measuring = _offload(worker, n_points <= WORKER_MAX_POINTS, tp.measure, preimport=False)
         t1 = time.perf_counter()
         placed = _placed(tp.paths, pl)
         progress.stage(f"ordering {len(placed)} paths")
@@ -231,7 +196,6 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
             pos = tuple(ordered[-1].coords[-1])
         jobs.append(LayerJob(layer, op, pl, len(ordered), dict(tp.stats), dict(travel)))
         parts.append(mv)
-        jobs[-1].measuring = measuring
     for prog in programs:
         pl = compute_placement(bounds, machine, options.origin, options.offset, bool(options.mirror))
         t0 = time.perf_counter()
@@ -257,19 +221,10 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
 
 def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind: str | None = None,
              gerber_backend: str = "gerbonara", progress: Progress | None = None,
-             margin: float | None = None, figures: bool = False, worker: Worker | None = None) -> Job:
+             margin: float | None = None) -> Job:
     """Everything `pcbgantry plan` computes, in memory (nothing is written). With
     ``options.limit_by_motors`` the plan is re-timed so the motors can follow every move, keeping
-    ``margin`` of their available torque. With ``figures`` (the outputs will be rendered) a worker
-    process starts at once and imports matplotlib while the board is read; then it forks a second
-    lane, which draws a tiny preview (to set up text and Agg) while the first measures the
-    coverage (collected into the layers' stats by ``Job.collect_measurements``, which
-    ``summary`` calls); in ``render_outputs`` the two draw the figures. A ``worker`` from
-    ``figures.start_worker()`` may be given instead (the command line forks it before it
-    imports anything heavy)."""
-    # forked first, while this process has one thread and before the data is large
-    if worker is None and figures:
-        worker = start_worker()
+    ``margin`` of their available torque."""
     from .inputs import read_inputs
     from .planner import plan_moves
 
@@ -278,7 +233,7 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     t0 = time.perf_counter()
     inputs = read_inputs(paths, kind=kind, gerber_backend=gerber_backend, progress=progress)
     timings["read"] = time.perf_counter() - t0
-    jobs, moves, placement, warnings = build_moves(inputs, machine, options, progress, timings, worker)
+    jobs, moves, placement, warnings = build_moves(inputs, machine, options, progress, timings)
     if not len(moves):
         warnings.append("no moves: every input was empty")
     t0 = time.perf_counter()
@@ -286,9 +241,7 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     plan = plan_moves(moves, machine, profile=options.profile, blend_s=options.blend_s,
                       jerk_mm_s3=options.jerk_mm_s3, junction_deviation_mm=options.junction_deviation_mm)
     timings["plan"] = time.perf_counter() - t0
-    job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings, worker=worker)
-    if worker is None:
-        job.collect_measurements()  # else when the summary is made, the worker working meanwhile
+    job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings)
     if options.limit_by_motors:
         from .dynamics import DEFAULT_MARGIN, validate_for_dynamics
         from .motor_limits import limit_job_by_motors
@@ -327,50 +280,14 @@ def write_moves_csv(fh, moves: Moves) -> None:
 
 def moves_csv(moves: Moves) -> bytes:
     """moves.csv as bytes."""
-    return _bytes_of(write_moves_csv, moves)
+    buf = io.BytesIO()
+    write_moves_csv(buf, moves)
+    return buf.getvalue()
 
 
 def plan_csv(plan) -> bytes:
     """plan.csv: one row per timed move (index,kind,t_start_s,duration_s,length_mm,...)."""
     return plan.csv_bytes()
-
-
-def _write_staged(staged, write, data) -> int:
-    """``write(fh, data)`` into a StagedFile (from a child: the file is shared); its size."""
-    with staged.open() as fh:
-        write(fh, data)
-        return fh.tell()
-
-
-def _bytes_of(write, data) -> bytes:
-    buf = io.BytesIO()
-    write(buf, data)
-    return buf.getvalue()
-
-
-class _Table:
-    """A table file's content on its way: formatted here when asked for if small; if large,
-    in a child forked now, into its StagedFile when ``staging`` is given (else into bytes)."""
-
-    def __init__(self, name: str, write, data, big: bool, staging):
-        self.write, self.data, self.staged, self.pending = write, data, None, None
-        if not big:
-            return
-        if staging is None:
-            self.pending = Pending(_bytes_of, write, data)
-            return
-        self.staged = staging.file(name)
-        self.pending = Pending(_write_staged, self.staged, write, data)
-
-    def content(self):
-        if self.pending is None:
-            return _bytes_of(self.write, self.data)
-        value = self.pending.result()
-        return self.staged if self.staged is not None else value
-
-
-def _write_plan_csv(fh, plan) -> None:
-    plan.write_csv(fh)
 
 
 def _lengths_by_kind(moves: Moves) -> dict:
@@ -385,7 +302,6 @@ def _lengths_by_kind(moves: Moves) -> dict:
 
 
 def summary(job: Job) -> dict:
-    job.collect_measurements()
     moves = job.moves
     if len(moves):
         # column by column: a reduction along axis 0 of an (n, 3) array is 8x slower in numpy
@@ -439,47 +355,21 @@ def summary(job: Job) -> dict:
     return s
 
 
-def render_outputs(job: Job, csv_trajectory: bool = False, outdir=None) -> list[tuple[str, object]]:
-    """Every file of OUTDIR: (name, content), content being text, bytes, a writer taking the
-    path (large arrays are written by their own module, also atomically) or, given ``outdir``,
-    a StagedFile already written there under a temporary name (``outputs.write_all`` renames
-    it into place; if this fails, nothing is left)."""
-    from .outputs import Staging
-
-    staging = Staging(outdir) if outdir is not None else None
-    try:
-        return _render_outputs(job, csv_trajectory, staging)
-    except BaseException:
-        if staging is not None:
-            staging.discard()
-        raise
-
-
-def _render_outputs(job: Job, csv_trajectory: bool, staging) -> list[tuple[str, object]]:
+def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, object]]:
+    """Every file of OUTDIR: (name, content), content being text, bytes or a writer taking the
+    path (large arrays are written by their own module, also atomically)."""
+    from .figures import preview_png, profile_png, showcase_move
     from .outputs import json_text
     from .report.preview import preview_data
 
-    # Large tables are formatted in children forked first (into their files in OUTDIR, or into
-    # memory files), then the figures are sent to the worker, which draws them meanwhile; small
-    # tables are formatted here while the figures are drawn.
-    big = len(job.moves) > CSV_CHILD_MIN_ROWS
-    tables = [("moves.csv", _Table("moves.csv", write_moves_csv, job.moves, big, staging))]
+    files: list[tuple[str, object]] = [("moves.csv", moves_csv(job.moves))]
     if job.plan is not None:
-        tables.append(("plan.csv", _Table("plan.csv", _write_plan_csv, job.plan, big, staging)))
-    worker, job.worker = job.worker, None
-    preview = _offload(worker, len(job.moves) <= WORKER_MAX_MOVES, preview_png, preview_data(job))
-    profile = None
+        files.append(("plan.csv", plan_csv(job.plan)))
+    files.append(("preview.png", preview_png(preview_data(job))))
     if job.plan is not None and len(job.moves):
-        profile = _offload(worker, True, profile_png, job.plan.take([showcase_move(job.plan)]))
-    # small tables formatted here, then the summary (it waits for the coverage estimate), all
-    # while the figures are drawn and large tables written elsewhere
-    content = {name: t.content() for name, t in tables if t.pending is None}
-    summary_text = json_text(summary(job))
-    content.update((name, t.content()) for name, t in tables if t.pending is not None)
-    files: list[tuple[str, object]] = [(name, content[name]) for name, _ in tables]
-    files.append(("preview.png", preview.result()))
-    if profile is not None and (png := profile.result()) is not None:
-        files.append(("profile.png", png))
+        png = profile_png(job.plan.take([showcase_move(job.plan)]))
+        if png is not None:
+            files.append(("profile.png", png))
     if job.trajectory is not None:
         from .trajectory import save_npz, to_csv
 
@@ -487,7 +377,5 @@ def _render_outputs(job: Job, csv_trajectory: bool, staging) -> list[tuple[str, 
         files.append(("trajectory.npz", lambda path: save_npz(traj, path)))
         if csv_trajectory:
             files.append(("trajectory.csv", lambda path: to_csv(traj, path)))
-    files.append(("summary.json", summary_text))
-    if worker is not None:
-        worker.close()
+    files.append(("summary.json", json_text(summary(job))))
     return files

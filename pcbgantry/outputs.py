@@ -68,81 +68,8 @@ def write_with(path: str | os.PathLike, write) -> None:
         raise
 
 
-class StagedFile:
-    """An output file being written (by this process or a child it forks) under a temporary
-    name beside ``path`` (whose directory exists), with the usual permissions: ``commit()``
-    renames it into place, ``discard()`` removes it. (A large table written by a child straight
-    into its file: not through a memory file this process then copies, 0.5 s for the 450 MB of
-    a 2.5 M-move plan.)"""
-
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-        self.fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
-                                             dir=self.path.parent)
-        os.fchmod(self.fd, 0o666 & ~_umask())
-        self.done = False
-
-    def open(self):
-        """A buffered binary file on the temporary file (its own descriptor)."""
-        return os.fdopen(os.dup(self.fd), "wb", buffering=1 << 20)
-
-    def _close(self) -> None:
-        fd, self.fd = self.fd, None
-        if fd is not None:
-            os.close(fd)
-
-    def commit(self) -> Path:
-        self._close()
-        os.replace(self.tmp, self.path)
-        self.done = True
-        return self.path
-
-    def discard(self) -> None:
-        if self.done:
-            return
-        self.done = True
-        self._close()
-        try:
-            os.unlink(self.tmp)
-        except FileNotFoundError:
-            pass
-
-    def __del__(self):
-        self.discard()
-
-
-class Staging:
-    """StagedFiles of one output directory, which is made (with its parents) for the first;
-    ``discard()`` removes them all and the directories made, so a failure leaves nothing."""
-
-    def __init__(self, outdir: str | os.PathLike):
-        self.outdir = Path(outdir)
-        self.files: list[StagedFile] = []
-        self.made: list[Path] = []  # outermost first
-
-    def file(self, name: str) -> StagedFile:
-        if not self.made and not self.outdir.is_dir():
-            missing = [d for d in (self.outdir, *self.outdir.parents) if not d.exists()]
-            for d in reversed(missing):
-                d.mkdir()
-                self.made.append(d)
-        f = StagedFile(self.outdir / name)
-        self.files.append(f)
-        return f
-
-    def discard(self) -> None:
-        for f in self.files:
-            f.discard()
-        for d in reversed(self.made):
-            try:
-                d.rmdir()
-            except OSError:
-                break  # something else is there now
-
-
 def write_bytes_atomic(path: str | os.PathLike, data) -> None:
-    """``data``: bytes-like, or an object with ``write_to(binary_file)`` (parallel.MemoryFile)."""
-    write_with(path, data.write_to if hasattr(data, "write_to") else (lambda fh: fh.write(data)))
+    write_with(path, lambda fh: fh.write(data))
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -167,20 +94,18 @@ def figure_png(fig, tight: bool = True) -> bytes:
 
 
 def write_all(outdir: str | os.PathLike, files: Iterable[tuple[str, object]]) -> list[Path]:
-    """Write every (name, content) into ``outdir``, each atomically; content is text, bytes, a
-    function that writes the path itself (atomically) or a StagedFile (already written: renamed
-    into place; if writing fails first, it is discarded). Returns the paths."""
-    files = list(files)
-    out = []
+    """Write every (name, content) into ``outdir`` (made with its parents if missing), each
+    atomically; content is text, bytes or a function that writes the path itself (atomically).
+    If any write fails, the files written so far and the directories made are removed, so a
+    failed command leaves nothing behind. Returns the paths."""
+    outdir = Path(outdir)
+    made = [d for d in (outdir, *outdir.parents) if not d.exists()]
+    out: list[Path] = []
     try:
         for name, content in files:
-            p = Path(outdir) / name
-            if isinstance(content, StagedFile):
-                if content.path != p:
-                    raise ValueError(f"{name}: staged as {content.path}")
-                content.commit()
-            elif callable(content):
-                p.parent.mkdir(parents=True, exist_ok=True)
+            p = outdir / name
+            p.parent.mkdir(parents=True, exist_ok=True)
+            if callable(content):
                 content(p)
             elif isinstance(content, str):
                 write_text_atomic(p, content)
@@ -188,8 +113,15 @@ def write_all(outdir: str | os.PathLike, files: Iterable[tuple[str, object]]) ->
                 write_bytes_atomic(p, content)
             out.append(p)
     except BaseException:
-        for _, content in files:
-            if isinstance(content, StagedFile):
-                content.discard()
+        for p in out:
+            try:
+                p.unlink()
+            except OSError:
+                pass
+        for d in made:  # innermost first
+            try:
+                d.rmdir()
+            except OSError:
+                break
         raise
     return out

@@ -50,7 +50,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .parallel import both, cores
 
 #: Default blend half-width h (s) when neither a blend nor a jerk limit is given. 5 ms is a
 #: jerk of a / h = 6e5 mm/s^3 (600 m/s^3) on the default machine's 3000 mm/s^2: soft enough to
@@ -348,12 +347,7 @@ def solve_checked(L, v0, v1, vmax, a, h, hold=None) -> Profile:
             _solve_block(L[lo:hi], v0[lo:hi], v1[lo:hi], vmax[lo:hi], a[lo:hi], h[lo:hi],
                          None if hold is None else hold[lo:hi], [o[lo:hi] for o in out], lo, ws)
 
-    # the blocks are independent: two threads take half each (numpy releases the GIL)
-    half = (n // 2 // CHUNK) * CHUNK
-    if n >= 4 * CHUNK and cores() >= 2:
-        both(lambda: blocks(0, half), lambda: blocks(half, n))
-    else:
-        blocks(0, n)
+    blocks(0, n)
     v0, v_peak, v1, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn, duration = out
     return Profile(L, v0, v_peak, v1, a, hu, hd, t_acc, t_cruise, t_dec, dv_up, dv_dn, duration)
 

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .parallel import both, cores
 
 from . import kinematics as kin
 from .errors import InputError
@@ -166,19 +165,7 @@ def sample(plan, machine, rate_hz: float) -> Trajectory:
     move_out = np.empty(m, dtype=np.int32)
     t = np.empty(m)
     ctx = (t, t_start, rate, m, n, p, plan, k, rates, live_move, live_phase, out, move_out)
-    # the moves split in two halves on two threads (numpy releases the GIL in its loops; the
-    # halves write disjoint samples); the second half starts from the first one's last sample
-    split = (n // 2 // MOVE_BLOCK) * MOVE_BLOCK if n >= 4 * MOVE_BLOCK and cores() >= 2 else n
-    if split < n:
-        ws = _Work(MOVE_BLOCK)
-        g = t_start[:split + 1]
-        head = np.empty(len(g), dtype=np.intp)
-        for b in range(0, len(g), MOVE_BLOCK):  # _first_samples works a block at a time
-            _first_samples(g[b:b + MOVE_BLOCK], rate, m, head[b:b + MOVE_BLOCK], ws)
-        carry = int(min(head.max(), m)) if split <= live_move else m
-        both(lambda: _sample_moves(ctx, 0, split, 0), lambda: _sample_moves(ctx, split, n, carry))
-    else:
-        _sample_moves(ctx, 0, n, 0)
+    _sample_moves(ctx, 0, n, 0)
     q, qd, qdd, qddd = out[0].T, out[1].T, out[2].T, out[3].T
     return Trajectory(t, q, qd, qdd, qddd, move_out, rate)
 

@@ -314,20 +314,6 @@ def test_stepper_follows_a_feasible_move_and_loses_steps_on_an_infeasible_one():
     assert any(res.fault for res in results) and any(res.lost_steps != 0 for res in results)
 
 
-def test_stepper_simulation_forked_equals_serial(monkeypatch):
-    """X's sub-step loop runs in a forked child: the same numbers, to the bit, as all three axes
-    in this process (including an axis that loses steps)."""
-    dt = 1e-3
-    t = np.arange(0, 0.8 + dt / 2, dt)
-    q = jets(t, D=(0.03, 0.03, 0.05), T=0.5)[0]  # Z past its pull-out torque
-    forked = dyn.simulate(M0, t, q, "stepper")
-    monkeypatch.setenv("PCBGANTRY_SERIAL", "1")
-    serial = dyn.simulate(M0, t, q, "stepper")
-    assert (serial.lost_steps[:, 2] != 0).any()
-    for name in ("q", "qd", "torque_Nm", "current_A", "lost_steps", "fault"):
-        np.testing.assert_array_equal(getattr(forked, name), getattr(serial, name))
-
-
 # ----------------------------------------------------------------------------------------------
 # Envelope, feasibility, limits
 

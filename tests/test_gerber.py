@@ -756,11 +756,11 @@ def _grid_board(tmp_path, n: int, pour: bool = False) -> str:
 
 @pytest.mark.parametrize("pour", [False, True])
 def test_split_union_gives_the_same_polygons(tmp_path, monkeypatch, pour):
-    """A big run is unioned in two halves on two threads: the same polygons, to the bit, as one
+    """A big run is unioned in two halves: the same polygons, to the bit, as one
     union of everything (their order in the multipolygon may differ)."""
     p = _grid_board(tmp_path, 1500, pour)  # 1500 strokes and 3000 pads in one run
     split = read_gerber(p)
-    again = read_gerber(p)  # the same order every time (threads only compute, in fixed halves)
+    again = read_gerber(p)  # the same order every time (fixed halves)
     assert shapely.equals_exact(split.dark, again.dark, 0) and shapely.equals_exact(split.pads, again.pads, 0)
     monkeypatch.setattr(gmod, "SPLIT_UNION_MIN", 10**9)
     one = read_gerber(p)

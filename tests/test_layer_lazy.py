@@ -276,10 +276,9 @@ def _plan_outputs(path: str, tmp_path, monkeypatch, mode: str = "print"):
     from pcbgantry.machine import default_machine, from_dict
     from pcbgantry.outputs import write_all
 
-    monkeypatch.setenv("PCBGANTRY_SERIAL", "1")  # everything in this process, where the patch is
     m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}},
                   base=default_machine())
-    job = run_plan([path], m, PlanOptions(mode=mode), figures=True)
+    job = run_plan([path], m, PlanOptions(mode=mode))
     write_all(str(tmp_path / "out"), render_outputs(job))
     return job
 

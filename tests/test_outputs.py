@@ -62,65 +62,27 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path):
     assert target.read_text() == "old\n" and os.listdir(tmp_path) == ["out.csv"]
 
 
-# ---------------------------------------------------------------- tables written by children
+# ------------------------------------------------------------------ a failed write leaves nothing
 
 
-def _plan_blinky():
-    from conftest import SAMPLES
-    from pcbgantry.job import PlanOptions, run_plan
-    from pcbgantry.machine import default_machine
-
-    return run_plan([str(SAMPLES / "blinky")], default_machine(), PlanOptions(), figures=True)
-
-
-def test_large_tables_written_by_children_into_outdir_match_the_small_path(tmp_path, monkeypatch):
-    from pcbgantry import job as job_mod
-
-    # as a small job writes them: formatted here, then written by write_all
-    small = {name: content for name, content in job_mod.render_outputs(_plan_blinky())}
-    # every table "large": formatted by a child straight into its temporary file in OUTDIR
-    monkeypatch.setattr(job_mod, "CSV_CHILD_MIN_ROWS", 0)
+def test_write_all_removes_what_it_wrote_when_a_later_write_fails(tmp_path):
     out = tmp_path / "new" / "out"
-    files = job_mod.render_outputs(_plan_blinky(), outdir=out)
-    staged = {n: c for n, c in files if isinstance(c, outputs.StagedFile)}
-    assert set(staged) == {"moves.csv", "plan.csv"}
-    # before write_all only their temporary files are there, hidden, with the usual permissions
-    assert all(p.name.startswith(".") and p.suffix == ".tmp" for p in out.iterdir())
-    outputs.write_all(out, files)
-    assert sorted(p.name for p in out.iterdir()) == sorted(n for n, _ in files)
-    for name in ("moves.csv", "plan.csv"):
-        assert (out / name).read_bytes() == small[name]
-        assert (out / name).stat().st_mode & 0o777 == 0o666 & ~outputs._umask()
 
+    def boom(path):
+        raise OSError(28, "No space left on device", str(path))
 
-def test_a_failure_after_tables_are_staged_leaves_nothing(tmp_path, monkeypatch):
-    from pcbgantry import job as job_mod
-
-    monkeypatch.setattr(job_mod, "CSV_CHILD_MIN_ROWS", 0)
-    job = _plan_blinky()
-
-    def no_figures(*args, **kwargs):
-        raise RuntimeError("no figures")
-
-    monkeypatch.setattr(job_mod, "_offload", no_figures)  # after the tables' children are forked
-    out = tmp_path / "new" / "out"
-    with pytest.raises(RuntimeError, match="no figures"):
-        job_mod.render_outputs(job, outdir=out)
-    # the temporary files are gone, and so are the directories made for them
+    with pytest.raises(OSError, match="No space"):
+        outputs.write_all(out, [("small.txt", "x\n"), ("big.csv", b"a,b\n"), ("fails.bin", boom)])
+    # the files written before the failure are gone, and so are the directories made for them
     assert not (tmp_path / "new").exists()
 
 
-def test_write_all_discards_staged_files_when_a_later_write_fails(tmp_path):
-    out = tmp_path / "out"
-    out.mkdir()
-    s = outputs.StagedFile(out / "big.csv")
-    with s.open() as fh:
-        fh.write(b"a,b\n")
+def test_write_all_keeps_a_directory_that_was_there(tmp_path):
+    (tmp_path / "keep.txt").write_text("mine\n")
 
     def boom(path):
-        raise OSError("disk full")
+        raise OSError(28, "No space left on device", str(path))
 
-    with pytest.raises(OSError, match="disk full"):
-        outputs.write_all(out, [("small.txt", "x\n"), ("fails.bin", boom), ("big.csv", s)])
-    # the file written before the failure stays (each is atomic); the staged one is gone
-    assert sorted(p.name for p in out.iterdir()) == ["small.txt"]
+    with pytest.raises(OSError):
+        outputs.write_all(tmp_path, [("small.txt", "x\n"), ("fails.bin", boom)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]

@@ -156,19 +156,13 @@ def test_bad_rate():
 
 
 @pytest.mark.parametrize("rate", [5000.0, 7.0])
-def test_two_threads_sample_what_one_does(monkeypatch, rate):
-    """A plan long enough to be split over two threads gives the same samples, bit for bit, as
-    one thread, and both the closed forms at those instants (the split lands mid-plan, where the
-    second half must start from the first half's last sample)."""
+def test_a_long_plan_samples_the_closed_forms(rate):
+    """A plan of several sampling blocks: the samples are the closed forms at those instants
+    (the block boundaries land mid-plan, where each block starts from the one before)."""
     m = dataclasses.replace(default_machine(), dh_d_mm=15.0)
     plan = plan_moves(zigzag(n=4 * trajectory.MOVE_BLOCK // 2 + 123, pitch=0.01, width=0.5), m)
     assert len(plan) >= 4 * trajectory.MOVE_BLOCK
-    split = sample(plan, m, rate)
-    monkeypatch.setattr(trajectory, "cores", lambda: 1)
-    single = sample(plan, m, rate)
-    for name in ("t", "q", "qd", "qdd", "qddd", "move"):
-        np.testing.assert_array_equal(getattr(split, name), getattr(single, name))
-    _check_against_evaluate(plan, split, 15.0)
+    _check_against_evaluate(plan, sample(plan, m, rate), 15.0)
 
 
 # -- against the phases written out from the profile's durations alone ---------------------------

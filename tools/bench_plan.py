@@ -63,11 +63,9 @@ def run_case(files: list[str], outdir: str) -> dict:
         return a.ru_utime + a.ru_stime, b.ru_utime + b.ru_stime, a.ru_stime + b.ru_stime
 
     t0, c0 = time.perf_counter(), cpu()
-    job = run_plan(files, m, PlanOptions(), figures=True)
+    job = run_plan(files, m, PlanOptions())
     t1 = time.perf_counter()
-    write_all(outdir, render_outputs(job, outdir=outdir))
-    if job.worker is not None:
-        job.worker.close()
+    write_all(outdir, render_outputs(job))
     t2, c2 = time.perf_counter(), cpu()
     stages: dict[str, float] = {}
     for k, v in job.timings_s.items():

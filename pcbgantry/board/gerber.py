@@ -37,7 +37,6 @@ import shapely.affinity
 from shapely.geometry.base import BaseGeometry
 
 from ..errors import InputError
-from ..parallel import both, geos_map
 from .detect import looks_like_gerber
 from .layer import Draws, Layer
 
@@ -474,27 +473,27 @@ def _geometry(g) -> BaseGeometry:
 
 def _run_union(geoms: np.ndarray) -> BaseGeometry | _Parts:
     """The union of one polarity run's primitives: a geometry, or ``_Parts`` where a big run was
-    split into two halves that do not touch (``_halves``), each unioned on its own thread (the
-    same polygons, in another order than one union of the run gives)."""
+    split into two halves that do not touch (``_halves``), each unioned on its own (the same
+    polygons, in another order than one union of the run gives; two smaller unions are cheaper)."""
     # split whatever the number of cores, so the polygons' order does not depend on the machine
     if len(geoms) >= SPLIT_UNION_MIN:
         first = _halves(geoms)
         if first is not None:
-            return _Parts(*both(lambda: _union(geoms[first]), lambda: _union(geoms[~first])))
+            return _Parts(_union(geoms[first]), _union(geoms[~first]))
     return _union(geoms)
 
 
 def _run_pads_union(geoms: np.ndarray, n_pads: int) -> BaseGeometry | _Parts:
     """The union of the first ``n_pads`` of a run's primitives (its flashes and regions). A big
     run is split as ``_run_union`` splits it (halves of all its primitives, so the pads' polygons
-    come in the order they always came in), each half's pads on its own thread."""
+    come in the order they always came in)."""
     if n_pads == 0:
         return _EMPTY
     if len(geoms) >= SPLIT_UNION_MIN:
         first = _halves(geoms)
         if first is not None:
             pads, m = geoms[:n_pads], first[:n_pads]
-            return _Parts(*both(lambda: _union(pads[m]), lambda: _union(pads[~m])))
+            return _Parts(_union(pads[m]), _union(pads[~m]))
     return _union(geoms[:n_pads])
 
 
@@ -570,7 +569,7 @@ def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry
             for a in np.unique(s_ap):
                 m = s_ap == a
                 r = ap_width[a] / 2
-                geoms[m] = geos_map(shapely.buffer, lines[m], r, quad_segs=circle_quad_segs(r, f.tol))
+                geoms[m] = shapely.buffer(lines[m], r, quad_segs=circle_quad_segs(r, f.tol))
             for run in np.unique(s_run):
                 draw_parts[run].extend(geoms[s_run == run])
 

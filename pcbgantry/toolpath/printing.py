@@ -22,7 +22,6 @@ import time
 import numpy as np
 import shapely
 
-from ..parallel import geos_map
 from .paths import Path, Toolpaths, as_lines, paths_from_lines, source_name, total_length
 
 QUAD_SEGS = 8  # arc flattening of offsets: 8 per quarter circle, as shapely's default
@@ -32,7 +31,7 @@ SIMPLIFY_MM = 1e-3
 
 
 def _thin(lines: np.ndarray) -> np.ndarray:
-    return geos_map(shapely.simplify, lines, SIMPLIFY_MM, preserve_topology=False)
+    return shapely.simplify(lines, SIMPLIFY_MM, preserve_topology=False)
 
 
 def chain_draws(segments: np.ndarray, widths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -299,7 +298,7 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detai
         owners.append(o[ri])
         depths.append(np.full(len(r), depth))
 
-    safe = geos_map(shapely.buffer, polys, -pen / 2, quad_segs=QUAD_SEGS)
+    safe = shapely.buffer(polys, -pen / 2, quad_segs=QUAD_SEGS)
     cur, own = _polygons(safe, np.arange(len(polys)))
     for k in range(max_rings):
         if len(cur) == 0:
@@ -307,10 +306,10 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detai
         add(cur, own, pen / 2 + k * step)
         if k == max_rings - 1:
             break  # what is left is hatched
-        nxt = geos_map(shapely.buffer, cur, -step, quad_segs=QUAD_SEGS)
+        nxt = shapely.buffer(cur, -step, quad_segs=QUAD_SEGS)
         ended = shapely.is_empty(nxt)
         if ended.any():
-            sl, so = _polygons(geos_map(shapely.buffer, cur[ended], -pen / 2, quad_segs=QUAD_SEGS), own[ended])
+            sl, so = _polygons(shapely.buffer(cur[ended], -pen / 2, quad_segs=QUAD_SEGS), own[ended])
             if len(sl):
                 add(sl, so, pen + k * step)
         cur, own = _polygons(nxt[~ended], own[~ended])
@@ -730,7 +729,7 @@ def chain_rings(rings: np.ndarray, owner: np.ndarray, safe: np.ndarray, depth: n
     if len(t):
         seg = shapely.linestrings(np.stack([here[t - 1], here[t]], 1).reshape(-1, 2),
                                   indices=np.repeat(np.arange(len(t)), 2))
-        join[t] = geos_map(shapely.covered_by, seg, safe[o[t]])
+        join[t] = shapely.covered_by(seg, safe[o[t]])
     # every ring rotated to its entry vertex and closed, joined rings run on in one path
     ln = m[keep] + 1
     rr = np.repeat(np.arange(len(keep)), ln)
@@ -817,7 +816,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
         sel, dk = sel[~done], dk[~done]
         if len(sel) == 0:
             continue
-        loops = geos_map(shapely.buffer, chains[sel], dk, quad_segs=QUAD_SEGS)
+        loops = shapely.buffer(chains[sel], dk, quad_segs=QUAD_SEGS)
         parts, pi = shapely.get_parts(loops, return_index=True)
         r, ri = shapely.get_rings(parts, return_index=True)
         trace_lines.append(r)
@@ -879,7 +878,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     narrow_pads = ~filled
     if len(rings):
         shapely.prepare(safe)
-        thin = geos_map(shapely.simplify, rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
+        thin = shapely.simplify(rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
                         preserve_topology=False)
         coords, closed = chain_rings(thin, rown, safe, depth, pen)
         new = [Path(c, "print", "pad fill", f) for c, f in zip(coords, closed)]
