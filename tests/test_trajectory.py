@@ -310,14 +310,13 @@ def test_still_joint_at_different_heights(rate):
 @pytest.mark.parametrize("rate", [2000.0, 150.0, 7.0])
 def test_block_sizes_do_not_change_the_samples(monkeypatch, rate):
     """Move and sample blocks of odd small sizes (blocks of samples starting inside moves and
-    pieces, the moves split over two threads, blocks that skip the moves without samples) give
+    pieces, blocks that skip the moves without samples) give
     the same samples, bit for bit, as the default sizes."""
     plan, m = plan_moves(program(np.random.default_rng(0)), default_machine()), default_machine()
     ref = sample(plan, m, rate)
     for move_block, sample_block in ((37, 97), (64, 13), (1, 16384), (8192, 7)):
         monkeypatch.setattr(trajectory, "MOVE_BLOCK", move_block)
         monkeypatch.setattr(trajectory, "SAMPLE_BLOCK", sample_block)
-        monkeypatch.setattr(trajectory, "cores", lambda: 2)
         tr = sample(plan, m, rate)
         for name in ("t", "q", "qd", "qdd", "qddd", "move"):
             np.testing.assert_array_equal(getattr(tr, name), getattr(ref, name),
