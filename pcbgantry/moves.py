@@ -306,7 +306,11 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
             ang = a0 + sweep[ra] * f
             xy = np.stack([centre[ra, 0] + radius[ra] * np.cos(ang), centre[ra, 1] + radius[ra] * np.sin(ang)], 1)
             out[arc_rows, :2] = xy
-        # Land exactly on the programmed end point.
+        # Start and land exactly on the programmed points: the chords lie on the circle of the
+        # mean radius, and an arc's start and end radius may differ (up to 0.5 mm, LinuxCNC's
+        # check), so the first chord starts where the move before ended.
+        first = arc_rows & (j == 0)
+        start[first, :2] = s3[row[first], :2]
         last = arc_rows & (j == k - 1)
         end[last, :2] = e3[row[last], :2]
 
