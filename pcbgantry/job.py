@@ -18,7 +18,7 @@ from . import __version__
 from .board.layer import Layer
 from .errors import InputError
 from .machine import Machine, to_json_dict
-from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
+from .moves import Placement, check_travel, compute_placement, gcode_to_moves, join_parts, paths_to_moves
 from .movetable import KIND_NAMES, Moves
 from .figures import import_for_figures, preview_png, profile_png, showcase_move, start_worker
 from .parallel import Pending, Worker
@@ -242,14 +242,10 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         jobs.append(LayerJob(prog, "gcode", pl))
         parts.append(mv)
     progress.finish()
-    first = 0
-    for j, mv in zip(jobs, parts):
+    # one continuous motion: from home to the first part, and between parts that do not meet
+    moves, first_rows = join_parts(parts, machine)
+    for j, mv, first in zip(jobs, parts, first_rows):
         j.first_move, j.n_moves = first, len(mv)
-        first += len(mv)
-    joined = Moves.concat(parts)
-    moves = from_home(joined, machine)
-    for j in jobs:
-        j.first_move += len(moves) - len(joined)
     check_travel(moves, machine)
     main = jobs[0].placement if jobs else compute_placement(bounds, machine, options.origin, options.offset, False)
     return jobs, moves, main, warnings

@@ -3,7 +3,8 @@
 Placement puts a board's file coordinates on the machine: machine = (+-file_x + dx, file_y + dy)
 (the sign is - for a bottom layer, mirrored in X). Segmentation turns paths into travel / plunge /
 work / retract rows and splits arcs by chord tolerance with GRBL's formula, all with numpy index
-arithmetic (no Python loop per move). Every move is checked against the machine's travel.
+arithmetic (no Python loop per move). Joining makes a job's parts one continuous motion (from
+home, and between parts that do not meet). Every move is checked against the machine's travel.
 """
 
 from __future__ import annotations
@@ -80,24 +81,61 @@ def home_mm(machine: Machine) -> np.ndarray:
     return np.array([machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0], t.surface_z_mm + t.pen_up_mm])
 
 
-def from_home(moves: Moves, machine: Machine) -> Moves:
-    """``moves`` preceded by the way there from home: up or down to the safe height first, then
-    across, then to the first point (a G-code program's first move may start anywhere)."""
-    if not len(moves):
-        return moves
-    home = home_mm(machine)
-    first = moves.start[0]
-    pts = np.array([home, [first[0], first[1], home[2]], first])
-    seg_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    keep = seg_len > 1e-9
-    if not keep.any():
-        return moves
-    kinds = np.array([TRAVEL, PLUNGE if first[2] < home[2] else RETRACT], np.int8)
+# Sources of the moves this module adds between a job's parts (not moves of the user's files).
+HOME_SOURCE = "home"
+JOIN_SOURCE = "join"
+OWN_SOURCES = (HOME_SOURCE, JOIN_SOURCE)
+
+
+def connecting_moves(from_mm: np.ndarray, to_mm: np.ndarray, machine: Machine, source: str = JOIN_SOURCE) -> Moves:
+    """The way from ``from_mm`` to ``to_mm`` as a controller runs a job: retract to the safe
+    height if below it, travel across at the safe height (or at the tool's height if it is
+    higher), then down at travel feed to the safe height and at plunge feed from there to the
+    target (or up to it if it is higher). Each stretch of no length is left out (nothing at all
+    if the points meet)."""
     t = machine.tool
-    pre = Moves(pts[:-1][keep], pts[1:][keep], kinds[keep],
-                np.array([t.travel_feed_mm_s, t.plunge_feed_mm_s])[keep], np.zeros(int(keep.sum()), np.int32),
-                np.full(int(keep.sum()), np.inf), np.zeros(int(keep.sum())), ["home"])
-    return Moves.concat([pre, moves])
+    safe_z = t.surface_z_mm + t.pen_up_mm
+    a = np.asarray(from_mm, float)
+    b = np.asarray(to_mm, float)
+    travel_z = max(safe_z, float(a[2]))
+    lowest_fast_z = max(safe_z, float(b[2]))  # below this the tool goes down at plunge feed
+    pts = [a, [a[0], a[1], travel_z], [b[0], b[1], travel_z], [b[0], b[1], lowest_fast_z], b]
+    kinds = [RETRACT, TRAVEL, RETRACT if lowest_fast_z > travel_z else PLUNGE, PLUNGE]
+    feeds = [t.travel_feed_mm_s, t.travel_feed_mm_s, t.travel_feed_mm_s, t.plunge_feed_mm_s]
+    pts = np.array(pts, dtype=float)
+    keep = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9
+    n = int(keep.sum())
+    return Moves(pts[:-1][keep], pts[1:][keep], np.array(kinds, np.int8)[keep], np.array(feeds)[keep],
+                 np.zeros(n, np.int32), np.full(n, np.inf), np.zeros(n), [source])
+
+
+def join_parts(parts: Sequence[Moves], machine: Machine) -> tuple[Moves, list[int]]:
+    """A job's parts (layers, G-code programs) as one continuous move table: from home to the
+    first part's first move, and wherever a part's first move does not start where the one
+    before ended, the ``connecting_moves`` between them (source "home" for the first, "join"
+    for the others). Returns the table and the row where each part's moves begin in it."""
+    out: list[Moves] = []
+    first_rows: list[int] = []
+    at = home_mm(machine)
+    source = HOME_SOURCE
+    n = 0
+    for part in parts:
+        if len(part):
+            if np.abs(part.start[0] - at).max() > 1e-9:
+                link = connecting_moves(at, part.start[0], machine, source)
+                out.append(link)
+                n += len(link)
+            at = part.end[-1]
+            source = JOIN_SOURCE
+        first_rows.append(n)
+        out.append(part)
+        n += len(part)
+    return Moves.concat(out), first_rows
+
+
+def from_home(moves: Moves, machine: Machine) -> Moves:
+    """``moves`` preceded by the way there from home (``join_parts`` of one part)."""
+    return join_parts([moves], machine)[0]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -394,11 +432,12 @@ def check_travel(moves: Moves, machine: Machine) -> None:
     bad = ((pts < lo - eps) | (pts > hi + eps) | ~np.isfinite(pts)).any(axis=(1, 2))
     if not bad.any():
         return
-    # Name a move of the user's file: the way from home to a program's first point is ours, and
-    # when it leaves the travel so does the first move of the file.
+    # Name a move of the user's file: the way from home or from the part before to a part's
+    # first point is ours, and when it leaves the travel so does a move of the file.
     cand = np.flatnonzero(bad)
-    own = [k for k in cand[:3] if moves.source_of(int(k)) != "home"]
-    i = int(own[0]) if own else int(cand[0])
+    ours = [k for k, s in enumerate(moves.sources) if s in OWN_SOURCES]
+    own = cand[~np.isin(moves.source[cand], ours)] if len(moves.sources) else cand
+    i = int(own[0]) if len(own) else int(cand[0])
     p = moves.end[i] if ((moves.end[i] < lo - eps) | (moves.end[i] > hi + eps)).any() else moves.start[i]
     axis = int(np.argmax((p < lo - eps) | (p > hi + eps) | ~np.isfinite(p)))
     a = machine.axes[axis]
