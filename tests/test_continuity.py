@@ -1,0 +1,214 @@
+"""A job is one continuous motion (issue 12): every move starts where the one before ended, and
+the sampled joints never move faster than their axis allows, on every corpus job (each file
+alone and each folder as a whole), the samples and a mixed Gerber + drill + G-code folder.
+
+The checks are geometry and closed-form bounds: the table's own points, the sampled positions
+against v_max (a joint that moves |dq| between samples dt apart went at least |dq| / dt at some
+moment in between), and distance / travel feed for the time the joins need.
+"""
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CORPUS, ROOT, SAMPLES, corpus_file
+from pcbgantry.board.gcode import read_gcode
+from pcbgantry.inputs import expand_paths
+from pcbgantry.job import PlanOptions, run_plan
+from pcbgantry.machine import default_machine
+from pcbgantry.moves import gcode_to_moves, home_mm
+from pcbgantry.movetable import KIND_CODES, Moves
+from pcbgantry.planner import plan_moves
+from pcbgantry.trajectory import sample
+
+# Files a folder read picks up by their extension that are no board file.
+NOT_BOARD_FILES = {"diptrace/LICENSE.txt": "the licence text; a .txt is taken for a drill file"}
+# Jobs that need another placement than lower-left to fit the default machine's travel: the
+# pcb2gcode folders hold the Gerbers in the CAD's page coordinates (Y about -170 .. -60 mm) and the
+# G-code made from them in its own work coordinates (the board's corner at 0, the back mirrored
+# to negative X), and one placement moves all of a job's files alike; kept in file coordinates
+# and shifted, both fit.
+OPTIONS = {
+    "pcb2gcode-D1MiniGSR": PlanOptions(coverage="off", origin="file", offset=(125.0, 175.0)),
+    "pcb2gcode-multivibrator": PlanOptions(coverage="off", origin="file", offset=(130.0, 95.0)),
+}
+SAMPLE_RATE_HZ = 50.0  # any rate bounds the speed; a 40 mm step is 2000 mm/s at this one
+
+
+def _rel(path):
+    """A job file's name in the test ids: below tests/data/corpus, or below the repository."""
+    p = Path(path).resolve()
+    return str(p.relative_to(CORPUS)) if p.is_relative_to(CORPUS) else str(p.relative_to(ROOT))
+
+
+def _jobs():
+    jobs = []
+    folders = sorted(p for p in CORPUS.iterdir() if p.is_dir()) + [SAMPLES / "blinky", SAMPLES / "gcode"]
+    for folder in folders:
+        files = [p for p in expand_paths([str(folder)]) if _rel(p) not in NOT_BOARD_FILES]
+        options = OPTIONS.get(folder.name, PlanOptions(coverage="off"))
+        jobs.append(pytest.param(files, options, id=folder.name + "/"))
+        jobs.extend(pytest.param([f], PlanOptions(coverage="off"), id=_rel(f)) for f in files)
+    return jobs
+
+
+def assert_continuous(start, end, tol_mm=1e-6):
+    step = np.abs(start[1:] - end[:-1]).max(axis=1) if len(start) > 1 else np.zeros(0)
+    worst = int(np.argmax(step)) if len(step) else 0
+    assert not len(step) or step[worst] <= tol_mm, (
+        f"move {worst + 1} starts {step[worst]:.6g} mm from where move {worst} ended")
+
+
+def assert_within_joint_speed(plan, machine, rate_hz=SAMPLE_RATE_HZ):
+    traj = sample(plan, machine, rate_hz)
+    if len(traj) < 2:
+        return
+    v_max_m_s = np.array([a.v_max_mm_s for a in machine.axes]) / 1000.0  # joints q1, q2, q3 move as X, Y, Z
+    dq_m = np.abs(np.diff(traj.q, axis=0))
+    dt_s = np.diff(traj.t)[:, None]
+    over = dq_m > v_max_m_s * dt_s * (1 + 1e-6) + 1e-12
+    if over.any():
+        k, j = np.argwhere(over)[0]
+        raise AssertionError(f"joint {j + 1} moves {dq_m[k, j] * 1000:.6g} mm in {dt_s[k, 0]:.6g} s at "
+                             f"t = {traj.t[k]:.6g} s (v_max {v_max_m_s[j] * 1000:g} mm/s)")
+
+
+def assert_parts_bookkeeping(job):
+    """Each layer's rows are its own and the rows between them are ours (home, join)."""
+    ours = np.isin(job.moves.source, [i for i, s in enumerate(job.moves.sources) if s in ("home", "join")])
+    in_part = np.zeros(len(job.moves), bool)
+    for lj in job.layers:
+        assert not in_part[lj.first_move:lj.first_move + lj.n_moves].any()
+        in_part[lj.first_move:lj.first_move + lj.n_moves] = True
+    assert np.array_equal(in_part, ~ours)
+
+
+@pytest.mark.parametrize("paths, options", _jobs())
+def test_every_job_is_one_continuous_motion_within_joint_speed(paths, options):
+    m = default_machine()
+    job = run_plan([str(p) for p in paths], m, options)
+    mv = job.moves
+    if len(mv):
+        assert np.array_equal(mv.start[0], home_mm(m))  # every job starts at home
+    assert_continuous(mv.start, mv.end)
+    assert_parts_bookkeeping(job)
+    assert_within_joint_speed(job.plan, m)
+
+
+def _mixed_folder(tmp_path):
+    """Gerber copper and outline, an Excellon drill file and two G-code programs in one folder."""
+    tmp_path.mkdir()
+    for f in sorted((SAMPLES / "blinky").iterdir()) + [SAMPLES / "gcode" / "blinky-isolation.ngc",
+                                                      corpus_file("arduino-shield/arduino-shield_drill.ngc")]:
+        shutil.copy(f, tmp_path / f.name)
+    return tmp_path
+
+
+def test_mixed_folder_is_continuous_in_the_library_and_in_moves_csv(tmp_path):
+    folder = _mixed_folder(tmp_path / "in")
+    m = default_machine()
+    job = run_plan([str(folder)], m, PlanOptions(coverage="off"))
+    ops = [lj.op for lj in job.layers]
+    assert {"print", "drill", "outline", "gcode"} <= set(ops) and ops.count("gcode") == 2
+    assert_continuous(job.moves.start, job.moves.end)
+    assert_parts_bookkeeping(job)
+    assert_within_joint_speed(job.plan, m)
+
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "pcbgantry", "plan", str(folder), "-o", str(out), "--coverage", "off",
+                        "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    with open(out / "moves.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    xyz0 = np.array([[float(r[c]) for c in ("x0_mm", "y0_mm", "z0_mm")] for r in rows])
+    xyz1 = np.array([[float(r[c]) for c in ("x1_mm", "y1_mm", "z1_mm")] for r in rows])
+    assert_continuous(xyz0, xyz1)
+    # summary.json's layers cover the rows of the files; the rest are the ways between them
+    layers = json.loads((out / "summary.json").read_text())["layers"]
+    src = np.array([r["source"] for r in rows])
+    own = np.isin(src, ["home", "join"])
+    covered = np.zeros(len(rows), bool)
+    for lay in layers:
+        covered[lay["first_move"]:lay["first_move"] + lay["n_moves"]] = True
+    assert np.array_equal(covered, ~own)
+    for lay in layers:
+        if lay["op"] == "gcode":  # a program's rows are its file's lines
+            part = src[lay["first_move"]:lay["first_move"] + lay["n_moves"]]
+            assert all(s.startswith(lay["path"] + ":") for s in part)
+
+
+ARDUINO = ["arduino-shield_back.ngc", "arduino-shield_drill.ngc", "arduino-shield_front.ngc",
+           "arduino-shield_outline.ngc"]
+
+
+def test_arduino_shield_programs_are_joined_by_retract_travel_plunge_at_the_safe_height():
+    m = default_machine()
+    t = m.tool
+    safe_z = t.surface_z_mm + t.pen_up_mm
+    paths = [str(corpus_file("arduino-shield/" + f)) for f in ARDUINO]
+    job = run_plan(paths, m, PlanOptions(coverage="off"))
+    mv = job.moves
+    assert_continuous(mv.start, mv.end)
+    assert_within_joint_speed(job.plan, m)
+
+    # each program's rows are the program as gcode_to_moves places it, unchanged
+    parts = []
+    for lj, p in zip(job.layers, paths):
+        part = gcode_to_moves(read_gcode(p), m, lj.placement)
+        assert lj.n_moves == len(part)
+        assert np.array_equal(mv.start[lj.first_move:lj.first_move + lj.n_moves], part.start)
+        assert np.array_equal(mv.end[lj.first_move:lj.first_move + lj.n_moves], part.end)
+        parts.append(part)
+
+    # between two programs: from the one's last point to the next one's first, vertical moves
+    # over those two points and travel at the safe height or above
+    gaps_mm = []
+    for before, after in zip(job.layers, job.layers[1:]):
+        a, b = before.first_move + before.n_moves, after.first_move
+        link = mv.take(np.arange(a, b))
+        assert len(link) >= 2 and all(link.source_of(i) == "join" for i in range(len(link)))
+        p, q = mv.end[a - 1], mv.start[b]
+        assert np.array_equal(link.start[0], p) and np.array_equal(link.end[-1], q)
+        assert np.linalg.norm(q - p) > 10  # the programs do not meet: the join is needed
+        gaps_mm.append(float(np.linalg.norm(q - p)))
+        for i in range(len(link)):
+            s, e, kind = link.start[i], link.end[i], int(link.kind[i])
+            if np.array_equal(s[:2], e[:2]):  # vertical, over one of the two points
+                assert any(np.array_equal(s[:2], r[:2]) for r in (p, q))
+                assert kind == (KIND_CODES["retract"] if e[2] > s[2] else KIND_CODES["plunge"])
+            else:
+                assert kind == KIND_CODES["travel"] and s[2] == e[2] and s[2] >= safe_z
+            assert min(s[2], e[2]) >= min(p[2], q[2]) - 1e-12  # never below the two ends
+    assert len(gaps_mm) == 3
+
+    # the cycle time grows by at least what the joins need: no way between two points is shorter
+    # than the straight line, and no connecting move is faster than the travel feed. "Before" is
+    # the programs' rows one after the other (the way from home to the first, as the job has it)
+    before = Moves.concat([mv.take(np.arange(0, job.layers[0].first_move))] + parts)
+    plan_before = plan_moves(before, m, profile=job.options.profile)
+    need_s = sum(gaps_mm) / t.travel_feed_mm_s
+    assert job.plan.cycle_time >= plan_before.cycle_time + need_s * (1 - 1e-9)
+
+
+def test_a_part_starting_outside_the_travel_is_named_by_its_own_line_not_by_the_join():
+    from pcbgantry.board.gcode import parse_gcode
+    from pcbgantry.errors import InputError
+    from pcbgantry.moves import Placement, check_travel, join_parts
+
+    m = default_machine()
+    a = gcode_to_moves(parse_gcode("G0 X10 Y10 Z1\nG1 X20 F600\n", "a.ngc"), m, Placement((50.0, 50.0)))
+    b = gcode_to_moves(parse_gcode("G0 X10 Y10 Z1\nG1 X20 F600\n", "b.ngc"), m, Placement((-100.0, 50.0)))
+    moves, first_rows = join_parts([a, b], m)
+    assert_continuous(moves.start, moves.end)
+    assert first_rows[1] > first_rows[0] + len(a)  # moves between the parts
+    # the join reaches the outside first, but the error names the file's first line
+    assert moves.source_of(first_rows[1] - 1) == "join"
+    with pytest.raises(InputError) as e:
+        check_travel(moves, m)
+    assert e.value.path == "b.ngc" and e.value.line == 1
