@@ -2,24 +2,20 @@
 -> feasibility verdict -> the figures, tables and files of a report.
 
 A report starts from board files (the whole `plan` pipeline runs first) or from a directory that
-`pcbgantry plan` wrote (its moves are read back and re-timed with the options it records, and the
-cycle time is checked against the one it recorded).
+`pcbgantry plan` wrote (``plandir.load_plan_dir``: its moves re-timed as recorded).
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import InputError
-from .job import MOVES_COLUMNS, PLAN_FORMAT, Job, PlanOptions, summary as plan_summary
-from .machine import Machine
-from .movetable import KIND_CODES, KIND_NAMES, Moves
+from .job import Job, summary as plan_summary
+from .movetable import KIND_NAMES
 from .progress import Progress, null_progress
 
 #: The report's sample rate follows the blend half-width h, the shortest time over which the
@@ -144,82 +140,6 @@ class Analysis:
                 d["infeasible_moves"] = n_bad
                 d["worst_torque_ratio"] = float(self.verdict.worst_by_axis[k])
         return s
-
-
-# ----------------------------------------------------------------------------------------------
-# Reading a plan directory back
-
-
-def read_moves_csv(path: str) -> Moves:
-    """moves.csv (as `plan` writes it) back to a move table."""
-    import csv
-
-    start, end, kind, feed, src = [], [], [], [], []
-    sources: dict[str, int] = {}
-    try:
-        with open(path, newline="") as fh:
-            rd = csv.reader(fh)
-            header = next(rd, None)
-            if header != MOVES_COLUMNS:
-                raise InputError(f"not a pcbgantry moves.csv (header {header})", path, 1)
-            for lineno, row in enumerate(rd, start=2):
-                try:
-                    k = KIND_CODES[row[1]]
-                    nums = [float(v) for v in row[2:9]]
-                except (KeyError, ValueError, IndexError):
-                    raise InputError(f"bad row {row[:3]}...", path, lineno) from None
-                start.append(nums[0:3])
-                end.append(nums[3:6])
-                kind.append(k)
-                feed.append(nums[6])
-                s = row[9] if len(row) > 9 else ""
-                src.append(sources.setdefault(s, len(sources)))
-    except FileNotFoundError:
-        raise InputError("no moves.csv in the plan directory", path) from None
-    n = len(kind)
-    return Moves(np.array(start, float).reshape(n, 3), np.array(end, float).reshape(n, 3),
-                 np.array(kind, np.int8), np.array(feed, float), np.array(src, np.int32),
-                 np.full(n, np.inf), np.zeros(n), list(sources))
-
-
-def is_plan_dir(path: str) -> bool:
-    return os.path.isdir(path) and os.path.exists(os.path.join(path, "summary.json"))
-
-
-def load_plan_dir(path: str, machine: Machine, options: PlanOptions | None = None) -> Job:
-    """A directory `pcbgantry plan` wrote, re-timed with the options it records.
-
-    A directory from another program or another version of the plan format is an InputError.
-    Arc radii and dwell times are not in moves.csv, so re-timing uses chords only: the recorded
-    cycle time is the check that nothing changed.
-    """
-    from .planner import plan_moves
-
-    spath = os.path.join(path, "summary.json")
-    try:
-        with open(spath) as fh:
-            s = json.load(fh)
-    except (OSError, ValueError) as e:
-        raise InputError(f"cannot read the plan summary ({e})", spath) from None
-    fmt = s.get("format") if isinstance(s, dict) else None
-    if fmt != PLAN_FORMAT:
-        raise InputError(f"plan directory format {fmt!r}, this pcbgantry reads {PLAN_FORMAT!r}: "
-                         f"re-run `pcbgantry plan` on the board files", spath)
-    moves = read_moves_csv(os.path.join(path, "moves.csv"))
-    opts = options or PlanOptions(mode=s.get("mode", "print"), profile=s.get("profile", "lookahead"))
-    plan = plan_moves(moves, machine, profile=opts.profile, blend_s=opts.blend_s, jerk_mm_s3=opts.jerk_mm_s3,
-                      junction_deviation_mm=opts.junction_deviation_mm)
-    from .moves import Placement
-
-    pl = s.get("placement", {})
-    placement = Placement(tuple(pl.get("offset_mm", (0.0, 0.0))), bool(pl.get("mirror_x", False)))
-    job = Job(machine, opts, [], moves, placement, plan)
-    recorded = s.get("cycle_time_s")
-    if recorded is not None and machine.name == s.get("machine") and opts.profile == s.get("profile"):
-        if not math.isclose(plan.cycle_time, recorded, rel_tol=1e-6, abs_tol=1e-9):
-            job.warnings.append(f"re-timed cycle {plan.cycle_time:.6f} s differs from the recorded "
-                                f"{recorded:.6f} s (different machine file or planner options)")
-    return job
 
 
 # ----------------------------------------------------------------------------------------------

@@ -76,7 +76,7 @@ def _period(text: str) -> float:
 def _add_reader_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", choices=["gerber", "excellon", "gcode"],
                    help="treat every file as this kind instead of detecting it from its content")
-    p.add_argument("--gerber-backend", choices=["gerbonara", "pygerber"], default="gerbonara",
+    p.add_argument("--gerber-backend", choices=["gerbonara", "pygerber"],
                    help="Gerber parser (default gerbonara; pygerber is slower and reads fewer files)")
 
 
@@ -85,16 +85,27 @@ def _add_machine_option(p: argparse.ArgumentParser) -> None:
                    help="machine file overriding the built-in default (see `pcbgantry machine show --toml`)")
 
 
+# Options that are not given are None here; their defaults are PlanOptions's (job.py) and the
+# library's. A plan directory (report, stream) takes the timing options and --machine and
+# refuses the others: its toolpaths and placement are made.
+TOOLPATH_ARGS = {"mode": "--mode", "origin": "--origin", "offset": "--offset", "mirror": "--mirror/--no-mirror",
+                 "coverage": "--coverage"}
+READER_ARGS = {"kind": "--kind", "gerber_backend": "--gerber-backend"}
+TIMING_ARGS = {"profile": "--profile", "blend_s": "--blend", "jerk_mm_s3": "--jerk",
+               "junction_deviation_mm": "--junction-deviation", "limit_by_motors": "--limit-by-motors",
+               "margin": "--margin"}  # PlanOptions field -> option
+
+
 def _add_plan_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("toolpaths and placement")
-    g.add_argument("--mode", choices=["print", "isolate"], default="print",
+    g = p.add_argument_group("toolpaths and placement (fixed in a plan directory)")
+    g.add_argument("--mode", choices=["print", "isolate"],
                    help="copper layers: print follows traces and fills pads with the pen (default); "
                         "isolate mills isolation outlines")
-    g.add_argument("--origin", choices=["lower-left", "center", "file"], default="lower-left",
+    g.add_argument("--origin", choices=["lower-left", "center", "file"],
                    help="where the board goes: its lower-left corner at the travel minimum plus the "
                         "machine's margin (default), its centre at the travel centre, or file coordinates")
     g.add_argument("--offset", type=_offset, metavar="X,Y", help="shift in mm added after --origin")
-    g.add_argument("--coverage", choices=["estimate", "exact", "off"], default="estimate",
+    g.add_argument("--coverage", choices=["estimate", "exact", "off"],
                    help="how print mode measures the copper its strokes cover and the spill outside it: "
                         "estimate (raster, fast, about 0.1 percent off), exact (shapely union, slow on "
                         "big boards), off")
@@ -102,8 +113,8 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     m.add_argument("--mirror", dest="mirror", action="store_true", default=None,
                    help="mirror every layer in X (default: only bottom layers)")
     m.add_argument("--no-mirror", dest="mirror", action="store_false", help="never mirror")
-    t = p.add_argument_group("timing")
-    t.add_argument("--profile", choices=["lookahead", "rest"], default="lookahead",
+    t = p.add_argument_group("timing (re-applied to a plan directory's moves)")
+    t.add_argument("--profile", choices=["lookahead", "rest"],
                    help="lookahead: junction speeds and backward/forward passes (default); "
                         "rest: every move starts and ends at rest, as in the paper")
     t.add_argument("--blend", type=_non_negative, metavar="SECONDS",
@@ -111,12 +122,12 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     t.add_argument("--jerk", type=_positive, metavar="MM_S3", help="set the blend by a jerk limit: h = a / j")
     t.add_argument("--junction-deviation", type=_positive, metavar="MM",
                    help="junction deviation for corner speeds (default from the machine file, 0.01 mm)")
-    t.add_argument("--sample-rate", type=_positive, metavar="HZ",
-                   help="also write trajectory.npz: t and q, q', q'', q''' per joint, SI units")
-    t.add_argument("--csv", action="store_true", help="with --sample-rate, also write trajectory.csv")
-    t.add_argument("--limit-by-motors", action="store_true",
+    t.add_argument("--limit-by-motors", action="store_true", default=None,
                    help="lower each move's acceleration or speed until the motors can deliver it "
                         "(torque with the margin, speed dependent for steppers); reports the cycle time it cost")
+    t.add_argument("--margin", type=_positive, metavar="FRACTION",
+                   help="usable fraction of the motor's available torque, for --limit-by-motors and "
+                        "report's verdict (default 0.6; a plan directory's recorded one)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,18 +170,32 @@ def build_parser() -> argparse.ArgumentParser:
 
                            Copper layers are printed (or isolated with --mode isolate), drill files
                            drilled, the outline cut; G-code keeps its own order. Writes to OUTDIR:
-                             moves.csv      one row per move: kind, start and end (mm), feed, source
+                             moves.csv      one row per move: kind, start and end (mm), feed, arc
+                                            radius (mm, inf when straight), dwell (s), source;
+                                            numbers exact (they read back as the same float64)
                              plan.csv       timing per move: start time, duration, entry/peak/exit speed
-                             summary.json   counts, lengths, travel saved, coverage, cycle time, placement
+                             summary.json   counts, lengths, travel saved, coverage, cycle time,
+                                            placement, plan_options (timing), the machine
                              preview.png    the board with the paths coloured by speed
                              profile.png    the velocity profile of the longest move (the paper's Fig. 5)
-                             trajectory.npz with --sample-rate (and trajectory.csv with --csv)
-                           Nothing is written when an input is bad."""))
+                             trajectory.npz with --sample-rate: t_s and per joint q1_mm, qd1_mm_s,
+                                            qdd1_mm_s2, qddd1_mm_s3, ... (and trajectory.csv with --csv)
+                           With --format npz, moves.npz and plan.npz (float64 columns of the same
+                           names, kind and source as codes into kind_names and source_names) in
+                           place of moves.csv and plan.csv. OUTDIR is a plan directory: `report`
+                           and `stream` read it back as the same plan. Nothing is written when an
+                           input is bad."""))
     p.add_argument("files", nargs="+", metavar="FILE", help="board files or G-code, or folders of them")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory (created)")
     _add_machine_option(p)
     _add_reader_options(p)
     _add_plan_options(p)
+    o = p.add_argument_group("output")
+    o.add_argument("--format", choices=["csv", "npz"], default="csv",
+                   help="moves and plan as moves.csv, plan.csv (default) or moves.npz, plan.npz")
+    o.add_argument("--sample-rate", type=_positive, metavar="HZ",
+                   help="also write trajectory.npz: t and q, q', q'', q''' per joint, in mm and s")
+    o.add_argument("--csv", action="store_true", help="with --sample-rate, also write trajectory.csv")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     p = sub.add_parser("machine", help="show the effective machine",
@@ -198,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
                                             rms_force_N, peak_power_W, energy_mech_J, energy_elec_J,
                                             feasible, infeasible_moves
                              moves.csv, plan.csv as `plan` writes them
+                           From a plan directory the moves are re-timed as recorded (the same plan),
+                           with the timing options and --machine given applied; options that change
+                           toolpaths or placement are refused (exit 2).
                            An infeasible plan is a verdict (exit 0), not an error."""))
     p.add_argument("files", nargs="+", metavar="FILE|PLANDIR", help="board files or G-code, or a plan directory")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory (created)")
@@ -212,8 +240,6 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--format", choices=["csv", "npz"], default="csv", help="dynamics file format (default csv)")
     d.add_argument("--no-motors", action="store_true",
                    help="the paper's mechanical model only (forces and mechanical power, no verdict)")
-    d.add_argument("--margin", type=_positive, default=0.6,
-                   help="usable fraction of the motor's available torque (default 0.6)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     # --- CAN -------------------------------------------------------------------------------
@@ -314,7 +340,7 @@ def _progress(args):
 def cmd_info(args) -> int:
     from .inputs import describe, format_description, read_inputs
 
-    values = read_inputs(args.files, kind=args.kind, gerber_backend=args.gerber_backend, progress=_progress(args))
+    values = read_inputs(args.files, progress=_progress(args), **_given(args, READER_ARGS))
     described = [describe(v) for v in values]
     if args.json:
         print(json.dumps(described, indent=2))
@@ -323,16 +349,39 @@ def cmd_info(args) -> int:
     return 0
 
 
-def _plan_options(args, **override):
-    """The options the plan-reading commands share, from their arguments."""
+def _given(args, names: dict) -> dict:
+    """{field: value} of the options in ``names`` ({field: option}) the user gave (not None)."""
+    dest = {k: flag[2:].split("/")[0].replace("-", "_") for k, flag in names.items()}
+    return {k: getattr(args, d) for k, d in dest.items() if getattr(args, d, None) is not None}
+
+
+def _plan_options(args, **defaults):
+    """PlanOptions from the options given; ``defaults`` (a command's own) for some not given,
+    PlanOptions's defaults for the rest."""
     from .job import PlanOptions
 
-    opts = dict(mode=args.mode, origin=args.origin, offset=args.offset, mirror=args.mirror,
-                profile=args.profile, blend_s=args.blend, jerk_mm_s3=args.jerk,
-                junction_deviation_mm=args.junction_deviation, limit_by_motors=args.limit_by_motors,
-                coverage=args.coverage)
-    opts.update(override)
-    return PlanOptions(**opts)
+    return PlanOptions(**{**defaults, **_given(args, TOOLPATH_ARGS), **_given(args, TIMING_ARGS)})
+
+
+def load_job(args, **defaults):
+    """The job `report` and `stream` work on: a plan directory read back (its recorded machine
+    unless --machine is given, its recorded timing with the timing options given applied), or
+    the board files planned with the options given (``defaults`` for some not given)."""
+    from . import machine as machine_mod
+    from .job import run_plan
+    from .plandir import is_plan_dir, load_plan_dir
+
+    if len(args.files) == 1 and is_plan_dir(args.files[0]):
+        fixed = {**TOOLPATH_ARGS, **READER_ARGS}
+        refused = [fixed[k] for k in _given(args, fixed)]
+        if refused:
+            raise InputError(f"{', '.join(refused)}: a plan directory's toolpaths and placement are made "
+                             f"(only timing options and --machine re-time it); run `pcbgantry plan` on "
+                             f"the board files to change them", args.files[0])
+        machine = machine_mod.load(args.machine) if args.machine else None
+        return load_plan_dir(args.files[0], machine, **_given(args, TIMING_ARGS))
+    return run_plan(args.files, machine_mod.load(args.machine), _plan_options(args, **defaults),
+                    progress=_progress(args), **_given(args, READER_ARGS))
 
 
 def cmd_plan(args) -> int:
@@ -343,9 +392,8 @@ def cmd_plan(args) -> int:
     check_output_dir(args.output)
     m = machine_mod.load(args.machine)
     opts = _plan_options(args, sample_rate_hz=args.sample_rate)
-    job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
-                   progress=_progress(args))
-    files = render_outputs(job, csv_trajectory=args.csv)
+    job = run_plan(args.files, m, opts, progress=_progress(args), **_given(args, READER_ARGS))
+    files = render_outputs(job, csv_trajectory=args.csv, fmt=args.format)
     written = write_all(args.output, files)
     for w in job.warnings:
         print(f"{PROG}: warning: {w}", file=sys.stderr)
@@ -392,27 +440,14 @@ def cmd_machine(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from . import machine as machine_mod
-    from .analysis import analyse, is_plan_dir, load_plan_dir, report_files
-    from .job import run_plan
+    from .analysis import analyse, report_files
+    from .job import margin_of
     from .outputs import check_output_dir, write_all
 
     check_output_dir(args.output)
-    m = machine_mod.load(args.machine)
-    opts = _plan_options(args)
-    if not 0 < args.margin <= 1:
-        raise InputError(f"--margin {args.margin}: must be in (0, 1]")
     progress = _progress(args)
-    if len(args.files) == 1 and is_plan_dir(args.files[0]):
-        job = load_plan_dir(args.files[0], m)
-        if args.limit_by_motors:
-            from .motor_limits import limit_job_by_motors
-
-            limit_job_by_motors(job, margin=args.margin)
-    else:
-        job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
-                       progress=progress, margin=args.margin)
-    a = analyse(job, rate_hz=args.rate, motors=not args.no_motors, margin=args.margin, progress=progress)
+    job = load_job(args)
+    a = analyse(job, rate_hz=args.rate, motors=not args.no_motors, margin=margin_of(job.options), progress=progress)
     a.limit_report = job.limit_report
     written = write_all(args.output, report_files(a, args.format))
     for w in job.warnings:
@@ -475,23 +510,15 @@ def cmd_drive_sim(args) -> int:
 
 
 def cmd_stream(args) -> int:
-    from . import machine as machine_mod
-    from .analysis import is_plan_dir, load_plan_dir
     from .can.session import source_for_job
     from .can.stream import StreamError, stream
-    from .job import run_plan
     from .outputs import check_output_file, write_text_atomic
 
     for out in (args.json, args.log):
         if out:
             check_output_file(out)
-    m = machine_mod.load(args.machine)
-    if len(args.files) == 1 and is_plan_dir(args.files[0]):
-        job = load_plan_dir(args.files[0], m)
-    else:
-        opts = _plan_options(args, coverage="off")
-        job = run_plan(args.files, m, opts, kind=args.kind, gerber_backend=args.gerber_backend,
-                       progress=_progress(args))
+    job = load_job(args, coverage="off")  # (coverage is a figure of the summary, not streamed)
+    m = job.machine
     source = source_for_job(job, args.period)
     bus = _open_bus(args)
     stop = _stop_on_signals()

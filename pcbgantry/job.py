@@ -9,6 +9,7 @@ from __future__ import annotations
 import gc
 import io
 import time
+import tomllib
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -17,33 +18,86 @@ import numpy as np
 from . import __version__
 from .board.layer import Layer
 from .errors import InputError
-from .machine import Machine, to_json_dict
+from .machine import Machine, to_json_dict, to_toml
 from .moves import Placement, check_travel, compute_placement, from_home, gcode_to_moves, paths_to_moves
 from .movetable import KIND_NAMES, Moves
 from .progress import Progress, null_progress
 
-PLAN_FORMAT = "pcbgantry-plan/1"
+#: /2: moves.csv has arc_radius_mm and dwell_s and exact coordinates, summary.json plan_options and
+#: machine_file (a /1 directory cannot be re-timed as it was planned: its dwells are lost)
+PLAN_FORMAT = "pcbgantry-plan/2"
 MODES = ("print", "isolate")
 # 2-opt rounds are bounded by work, not time, so a plan does not depend on the machine's speed:
 # at most this many path-rounds (a round costs about the same per path), at least one round.
 ORDER_PATH_ROUNDS = 40_000
-MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s", "source"]
+MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s",
+                 "arc_radius_mm", "dwell_s", "source"]
+PLAN_FORMATS = ("csv", "npz")  # how `plan` writes moves and plan: CSV text, or float64 arrays
 _ROLE_ORDER = {"copper_top": 0, "copper_bottom": 1, "other": 2, "drill": 3, "outline": 4}
 
 
 @dataclass
 class PlanOptions:
+    """Every option of a plan, with its default (the one place the defaults live: the command
+    line leaves what the user did not give to these)."""
+
+    # toolpaths and placement: fixed once the moves are made
     mode: str = "print"
     origin: str = "lower-left"
     offset: tuple[float, float] | None = None
     mirror: bool | None = None  # None: mirror bottom layers only
-    profile: str = "lookahead"
-    blend_s: float | None = None
-    jerk_mm_s3: float | None = None
-    junction_deviation_mm: float | None = None
-    sample_rate_hz: float | None = None
-    limit_by_motors: bool = False
     coverage: str = "estimate"  # print coverage/spill: estimate (raster), exact (shapely union), off
+    # timing (TIMING_OPTIONS): what `time_moves` uses, recorded in summary.json, re-applied to a
+    # plan directory's moves
+    profile: str = "lookahead"
+    blend_s: float | None = None  # None: the machine's
+    jerk_mm_s3: float | None = None
+    junction_deviation_mm: float | None = None  # None: the machine's
+    limit_by_motors: bool = False
+    margin: float | None = None  # usable fraction of the motors' torque; None: dynamics.DEFAULT_MARGIN
+    sample_rate_hz: float | None = None  # also sample the trajectory (plan --sample-rate)
+
+
+TIMING_OPTIONS = ("profile", "blend_s", "jerk_mm_s3", "junction_deviation_mm", "limit_by_motors", "margin")
+
+
+def margin_of(options: PlanOptions) -> float:
+    """The options' motor margin, checked, or without one dynamics.DEFAULT_MARGIN (imported only
+    then: dynamics costs a second to import, and a plan without --limit-by-motors needs none)."""
+    if options.margin is None:
+        from .dynamics import DEFAULT_MARGIN
+
+        return DEFAULT_MARGIN
+    margin = float(options.margin)
+    if not 0 < margin <= 1:
+        raise InputError(f"margin {margin}: must be in (0, 1]")
+    return margin
+
+
+def timing_options(options: PlanOptions) -> dict:
+    """The timing options as summary.json records them (``plan_options``; None: the default)."""
+    return {k: getattr(options, k) for k in TIMING_OPTIONS}
+
+
+def time_moves(moves: Moves, machine: Machine, options: PlanOptions):
+    """(plan, limit_report): ``moves`` timed on ``machine`` with the timing options, and with
+    ``limit_by_motors`` re-timed until the motors can follow every move (limit_report says what
+    it cost; None without). The one mapping of PlanOptions to the planner, for board files and
+    plan directories alike."""
+    from .planner import plan_moves
+
+    kwargs = dict(profile=options.profile, blend_s=options.blend_s, jerk_mm_s3=options.jerk_mm_s3,
+                  junction_deviation_mm=options.junction_deviation_mm)
+    if options.margin is not None:
+        margin_of(options)  # checked even when not used
+    plan = plan_moves(moves, machine, **kwargs)
+    if not options.limit_by_motors:
+        return plan, None
+    from .dynamics import validate_for_dynamics
+    from .motor_limits import plan_within_motors
+
+    validate_for_dynamics(machine, motors=True)
+    return plan_within_motors(moves, machine, margin_of(options), kwargs, plan=plan)
 
 
 @dataclass
@@ -220,13 +274,10 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
 
 
 def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind: str | None = None,
-             gerber_backend: str = "gerbonara", progress: Progress | None = None,
-             margin: float | None = None) -> Job:
-    """Everything `pcbgantry plan` computes, in memory (nothing is written). With
-    ``options.limit_by_motors`` the plan is re-timed so the motors can follow every move, keeping
-    ``margin`` of their available torque."""
+             gerber_backend: str = "gerbonara", progress: Progress | None = None) -> Job:
+    """Everything `pcbgantry plan` computes, in memory (nothing is written): the moves, timed by
+    ``time_moves`` (with ``options.limit_by_motors`` within what the motors can deliver)."""
     from .inputs import read_inputs
-    from .planner import plan_moves
 
     progress = progress or null_progress()
     timings: dict = {}
@@ -237,26 +288,16 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     if not len(moves):
         warnings.append("no moves: every input was empty")
     t0 = time.perf_counter()
-    progress.stage(f"planning {len(moves)} moves")
-    plan = plan_moves(moves, machine, profile=options.profile, blend_s=options.blend_s,
-                      jerk_mm_s3=options.jerk_mm_s3, junction_deviation_mm=options.junction_deviation_mm)
+    progress.stage(f"planning {len(moves)} moves" + (" within the motors" if options.limit_by_motors else ""))
+    plan, limit_report = time_moves(moves, machine, options)
     timings["plan"] = time.perf_counter() - t0
-    job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings)
-    if options.limit_by_motors:
-        from .dynamics import DEFAULT_MARGIN, validate_for_dynamics
-        from .motor_limits import limit_job_by_motors
-
-        validate_for_dynamics(machine, motors=True)
-        t0 = time.perf_counter()
-        progress.stage("fitting the motors")
-        limit_job_by_motors(job, DEFAULT_MARGIN if margin is None else margin)
-        timings["limit_by_motors"] = time.perf_counter() - t0
+    job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings, limit_report)
     if options.sample_rate_hz:
         from .trajectory import sample
 
         t0 = time.perf_counter()
         progress.stage("sampling trajectory")
-        job.trajectory = sample(plan, machine, options.sample_rate_hz)
+        job.trajectory = sample(job.plan, machine, options.sample_rate_hz)
         timings["sample"] = time.perf_counter() - t0
     progress.finish()
     return job
@@ -266,16 +307,45 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
 # Outputs
 
 
+def moves_columns(moves: Moves) -> dict:
+    """The columns of MOVES_COLUMNS as arrays: kind and source as codes (into KIND_NAMES and
+    ``moves.sources``), the rest float64 in mm, mm/s and s."""
+    n = len(moves)
+    return {"index": np.arange(n), "kind": moves.kind,
+            "x0_mm": moves.start[:, 0], "y0_mm": moves.start[:, 1], "z0_mm": moves.start[:, 2],
+            "x1_mm": moves.end[:, 0], "y1_mm": moves.end[:, 1], "z1_mm": moves.end[:, 2],
+            "feed_mm_s": moves.feed, "arc_radius_mm": moves.arc_radius, "dwell_s": moves.dwell,
+            "source": moves.source}
+
+
+def _exact(values: np.ndarray) -> list[str]:
+    """Each value as the shortest decimal that reads back as the same float64 (Python's repr:
+    "8.85", "64.08647000000001", "inf"), a whole number without its ".0"."""
+    return [t[:-2] if t.endswith(".0") else t for t in map(repr, values.tolist())]
+
+
 def write_moves_csv(fh, moves: Moves) -> None:
     """moves.csv to the binary file ``fh``: index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,
-    feed_mm_s,source."""
-    from .csvformat import Labels, write_csv
+    feed_mm_s,arc_radius_mm,dwell_s,source. Numbers are exact (the shortest decimal that reads
+    back as the same float64, ``inf`` for the arc radius of a straight move): the planner is
+    sensitive to the last bit at a reversal (a junction speed from the square root of
+    1 - cos), so re-timing the moves read back gives the plan that was written, to the bit."""
+    from .csvformat import Labels, format_rows, quote
 
-    n = len(moves)
-    src = Labels(moves.sources, moves.source) if moves.sources else Labels([""], np.zeros(n, np.int64))
-    cols = [np.arange(n), Labels(KIND_NAMES, moves.kind), *moves.start.T, *moves.end.T, moves.feed, src]
-    # mm to the nanometre, trailing zeros dropped
-    write_csv(fh, MOVES_COLUMNS, cols, [0, None] + [6] * 7 + [None], trim_zeros=True)
+    cols = moves_columns(moves)
+    sources = [quote(t) for t in (moves.sources or [""])]
+    fh.write((",".join(MOVES_COLUMNS) + "\n").encode())
+    for lo in range(0, len(moves), MOVES_CSV_BLOCK):
+        hi = min(len(moves), lo + MOVES_CSV_BLOCK)
+        head = format_rows([cols["index"][lo:hi], Labels(KIND_NAMES, cols["kind"][lo:hi])], [0, None])
+        nums = [_exact(cols[c][lo:hi]) for c in MOVES_COLUMNS[2:-1]]
+        src = [sources[i] for i in (cols["source"][lo:hi].tolist() if moves.sources else [0] * (hi - lo))]
+        rows = [",".join(r) for r in zip(head.decode().splitlines(), *nums, src)]
+        fh.write(("\n".join(rows) + "\n").encode())
+
+
+#: rows of moves.csv formatted at a time (Python's repr is ~1 us a number: 105,000 moves 0.8 s)
+MOVES_CSV_BLOCK = 65536
 
 
 def moves_csv(moves: Moves) -> bytes:
@@ -288,6 +358,23 @@ def moves_csv(moves: Moves) -> bytes:
 def plan_csv(plan) -> bytes:
     """plan.csv: one row per timed move (index,kind,t_start_s,duration_s,length_mm,...)."""
     return plan.csv_bytes()
+
+
+def write_moves_npz(fh, moves: Moves) -> None:
+    """moves.npz: the columns of moves.csv in full precision (float64; index int64), kind and
+    source as codes into the arrays ``kind_names`` and ``source_names``."""
+    arrays = moves_columns(moves)
+    arrays["kind_names"] = np.array(KIND_NAMES)
+    arrays["source_names"] = np.array(moves.sources, dtype=str)
+    np.savez(fh, **arrays)
+
+
+def write_plan_npz(fh, plan) -> None:
+    """plan.npz: the columns of plan.csv in full precision, kind as codes into ``kind_names``."""
+    arrays = plan.table()
+    arrays["kind"] = plan.kind
+    arrays["kind_names"] = np.array(KIND_NAMES)
+    np.savez(fh, **arrays)
 
 
 def _lengths_by_kind(moves: Moves) -> dict:
@@ -328,6 +415,7 @@ def summary(job: Job) -> dict:
         "machine": job.machine.name,
         "mode": job.options.mode,
         "profile": job.options.profile,
+        "plan_options": timing_options(job.options),
         "placement": job.placement.as_json(),
         "n_moves": len(moves),
         "moves_by_kind": _lengths_by_kind(moves),
@@ -352,19 +440,30 @@ def summary(job: Job) -> dict:
         s["limit_by_motors"] = job.limit_report
     s["timings_s"] = {k: round(v, 6) for k, v in job.timings_s.items()}
     s["machine_parameters"] = to_json_dict(job.machine)
+    # the machine as a machine file (what `--machine` reads), so the plan re-times on it
+    s["machine_file"] = tomllib.loads(to_toml(job.machine))
     return s
 
 
-def render_outputs(job: Job, csv_trajectory: bool = False) -> list[tuple[str, object]]:
+def render_outputs(job: Job, csv_trajectory: bool = False, fmt: str = "csv") -> list[tuple[str, object]]:
     """Every file of OUTDIR: (name, content), content being text, bytes or a writer taking the
-    path (large arrays are written by their own module, also atomically)."""
+    path (large arrays are written by their own module, also atomically). ``fmt`` npz writes
+    moves.npz and plan.npz (full precision) in place of moves.csv and plan.csv."""
     from .figures import preview_png, profile_png, showcase_move
-    from .outputs import json_text
+    from .outputs import json_text, write_with
     from .report.preview import preview_data
 
-    files: list[tuple[str, object]] = [("moves.csv", moves_csv(job.moves))]
-    if job.plan is not None:
-        files.append(("plan.csv", plan_csv(job.plan)))
+    if fmt not in PLAN_FORMATS:
+        raise InputError(f"unknown plan format '{fmt}' (csv or npz)")
+    moves, plan = job.moves, job.plan
+    if fmt == "npz":
+        files: list[tuple[str, object]] = [("moves.npz", lambda path: write_with(path, lambda fh: write_moves_npz(fh, moves)))]
+        if plan is not None:
+            files.append(("plan.npz", lambda path: write_with(path, lambda fh: write_plan_npz(fh, plan))))
+    else:
+        files = [("moves.csv", moves_csv(moves))]
+        if plan is not None:
+            files.append(("plan.csv", plan_csv(plan)))
     files.append(("preview.png", preview_png(preview_data(job))))
     if job.plan is not None and len(job.moves):
         png = profile_png(job.plan.take([showcase_move(job.plan)]))

@@ -28,7 +28,10 @@ CAP_SLACK = 1e-4
 
 
 def plan_within_motors(moves, machine, margin: float, plan_kwargs: dict, plan=None):
-    """(plan, report): a plan whose moves all fit the motors, and what it cost."""
+    """(plan, report): a plan whose moves all fit the motors, and what it cost. ``plan_kwargs``
+    are planner.plan_moves's timing arguments (job.time_moves maps the plan options to them);
+    ``plan`` the plan they give, if already made. Deterministic: the same moves, machine and
+    arguments give the same plan."""
     from .dynamics import path_limits_from_motors
     from .planner import plan_moves
 
@@ -70,11 +73,3 @@ def plan_within_motors(moves, machine, margin: float, plan_kwargs: dict, plan=No
         "rounds": rounds,
     }
     return current, report
-
-
-def limit_job_by_motors(job, margin: float) -> None:
-    """Re-time ``job`` in place within the motors (job.plan, job.limit_report)."""
-    opts = job.options
-    kwargs = dict(profile=opts.profile, blend_s=opts.blend_s, jerk_mm_s3=opts.jerk_mm_s3,
-                  junction_deviation_mm=opts.junction_deviation_mm)
-    job.plan, job.limit_report = plan_within_motors(job.moves, job.machine, margin, kwargs, plan=job.plan)

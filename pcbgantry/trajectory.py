@@ -1,4 +1,5 @@
-"""Sampling a plan: joint position, velocity, acceleration and jerk at a fixed rate, in SI.
+"""Sampling a plan: joint position, velocity, acceleration and jerk at a fixed rate, in SI
+(trajectory.npz and .csv in mm: ``save_npz``, ``to_csv``, ``load_npz`` convert).
 
 Each move's profile is five polynomial pieces in path length s(t) (``Profile.pieces``); along the
 move the machine position is start + u s, and the joints follow through the inverse kinematics
@@ -351,12 +352,18 @@ def _sample_block(t, rate, fm, first, coef, joint, moving, still, ws, moves, out
                 np.add(qs, jq[nm + r], out=out[0, i, c0:c1])
 
 
+#: trajectory.npz and .csv speak mm like every other file (the Trajectory holds SI: m, m/s, ...)
+MM_PER_M = 1000.0
+JOINT_COLUMNS = ("q{}_mm", "qd{}_mm_s", "qdd{}_mm_s2", "qddd{}_mm_s3")  # per joint, its number in {}
+
+
 def _columns(traj: Trajectory):
+    """t_s, then per joint q1_mm, qd1_mm_s, qdd1_mm_s2, qddd1_mm_s3, q2_mm, ... (in mm)."""
     names, cols = ["t_s"], [traj.t]
     for i, jn in enumerate(traj.joint_names):
         idx = jn[1:] if jn.startswith("q") else str(i + 1)
-        names += [f"q{idx}_m", f"qd{idx}_m_s", f"qdd{idx}_m_s2", f"qddd{idx}_m_s3"]
-        cols += [traj.q[:, i], traj.qd[:, i], traj.qdd[:, i], traj.qddd[:, i]]
+        names += [c.format(idx) for c in JOINT_COLUMNS]
+        cols += [a[:, i] * MM_PER_M for a in (traj.q, traj.qd, traj.qdd, traj.qddd)]
     return names, cols
 
 
@@ -376,7 +383,7 @@ def save_npz(traj: Trajectory, path) -> None:
 
 
 def to_csv(traj: Trajectory, path) -> None:
-    """Write the trajectory as CSV: t_s, q1_m, qd1_m_s, qdd1_m_s2, qddd1_m_s3, q2_m, ..."""
+    """Write the trajectory as CSV: t_s, q1_mm, qd1_mm_s, qdd1_mm_s2, qddd1_mm_s3, q2_mm, ..."""
     names, cols = _columns(traj)
     data = np.column_stack(cols) if len(traj) else np.zeros((0, len(names)))
 
@@ -388,10 +395,7 @@ def to_csv(traj: Trajectory, path) -> None:
 
 
 def load_npz(path) -> Trajectory:
-    """Read back what ``save_npz`` wrote."""
+    """Read back what ``save_npz`` wrote (mm in the file, SI in the Trajectory)."""
     with np.load(path) as z:
-        q = np.column_stack([z[f"q{i}_m"] for i in (1, 2, 3)])
-        qd = np.column_stack([z[f"qd{i}_m_s"] for i in (1, 2, 3)])
-        qdd = np.column_stack([z[f"qdd{i}_m_s2"] for i in (1, 2, 3)])
-        qddd = np.column_stack([z[f"qddd{i}_m_s3"] for i in (1, 2, 3)])
+        q, qd, qdd, qddd = (np.column_stack([z[c.format(i)] for i in (1, 2, 3)]) / MM_PER_M for c in JOINT_COLUMNS)
         return Trajectory(z["t_s"], q, qd, qdd, qddd, z["move"], float(z["rate_hz"]))

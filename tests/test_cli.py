@@ -55,7 +55,7 @@ def test_plan_sample_board(tmp_path):
         assert any(l.split()[:2] == [name, str(d["count"])] for l in lines), name
     assert lines[-1].startswith("wrote ") and lines[-1].endswith("summary.json")
     header = (out / "moves.csv").read_text().splitlines()[0]
-    assert header == "index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,source"
+    assert header == "index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,feed_mm_s,arc_radius_mm,dwell_s,source"
     assert not list(out.glob("*.tmp")) and not list(out.glob(".*"))
     # written through temporary files, but with the usual permissions (not mkstemp's 0600)
     umask = os.umask(0)

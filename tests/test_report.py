@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import SAMPLES
-from pcbgantry.analysis import analyse, load_plan_dir
+from pcbgantry.analysis import analyse
+from pcbgantry.plandir import load_plan_dir
 from pcbgantry.errors import InputError
 from pcbgantry.job import PlanOptions, run_plan
 from pcbgantry.machine import default_machine, from_dict
@@ -74,12 +75,12 @@ def test_report_from_plan_directory(tmp_path):
     assert run("plan", *TOP, "-o", plan_dir, "--quiet").returncode == 0
     recorded = json.loads((plan_dir / "summary.json").read_text())["cycle_time_s"]
     job = load_plan_dir(str(plan_dir), default_machine())
-    # moves.csv keeps 6 decimals: the re-timed cycle agrees to the rounding of the coordinates
-    assert job.plan.cycle_time == pytest.approx(recorded, rel=1e-5)
+    # moves.csv is exact: re-timed, the moves give the plan that was written
+    assert job.plan.cycle_time == pytest.approx(recorded, rel=1e-9) and not job.warnings
     out = tmp_path / "rep"
     r = run("report", plan_dir, "-o", out, "--quiet")
     assert r.returncode == 0, r.stderr
-    assert json.loads((out / "summary.json").read_text())["cycle_time_s"] == pytest.approx(recorded, rel=1e-5)
+    assert json.loads((out / "summary.json").read_text())["cycle_time_s"] == pytest.approx(recorded, rel=1e-9)
 
 
 def test_foreign_plan_directory_is_an_input_error(tmp_path):

@@ -136,15 +136,21 @@ def test_files_round_trip(tmp_path, plan_and_machine):
     p = tmp_path / "traj.npz"
     save_npz(tr, p)
     back = load_npz(p)
-    np.testing.assert_array_equal(back.q, tr.q)
-    np.testing.assert_array_equal(back.qddd, tr.qddd)
+    # mm in the file, m in memory: to the last bit of the scaling
+    np.testing.assert_allclose(back.q, tr.q, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(back.qddd, tr.qddd, rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(back.t, tr.t)
     c = tmp_path / "traj.csv"
     to_csv(tr, c)
     head = c.read_text().splitlines()[0].split(",")
-    assert head == ["t_s", "q1_m", "qd1_m_s", "qdd1_m_s2", "qddd1_m_s3", "q2_m", "qd2_m_s",
-                    "qdd2_m_s2", "qddd2_m_s3", "q3_m", "qd3_m_s", "qdd3_m_s2", "qddd3_m_s3"]
+    # the files speak mm, like every other file (the Trajectory holds m)
+    assert head == ["t_s", "q1_mm", "qd1_mm_s", "qdd1_mm_s2", "qddd1_mm_s3", "q2_mm", "qd2_mm_s",
+                    "qdd2_mm_s2", "qddd2_mm_s3", "q3_mm", "qd3_mm_s", "qdd3_mm_s2", "qddd3_mm_s3"]
     data = np.loadtxt(c, delimiter=",", skiprows=1)
-    np.testing.assert_allclose(data[:, 1], tr.q[:, 0], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(data[:, 1], tr.q[:, 0] * 1000, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(data[:, 3], tr.qdd[:, 0] * 1000, rtol=1e-9, atol=1e-12)
+    with np.load(p) as z:
+        np.testing.assert_allclose(z["qd2_mm_s"], tr.qd[:, 1] * 1000, rtol=1e-15)
     assert not [f for f in tmp_path.iterdir() if f.name.startswith(".traj-")]
 
 
@@ -310,14 +316,13 @@ def test_still_joint_at_different_heights(rate):
 @pytest.mark.parametrize("rate", [2000.0, 150.0, 7.0])
 def test_block_sizes_do_not_change_the_samples(monkeypatch, rate):
     """Move and sample blocks of odd small sizes (blocks of samples starting inside moves and
-    pieces, the moves split over two threads, blocks that skip the moves without samples) give
+    pieces, blocks that skip the moves without samples) give
     the same samples, bit for bit, as the default sizes."""
     plan, m = plan_moves(program(np.random.default_rng(0)), default_machine()), default_machine()
     ref = sample(plan, m, rate)
     for move_block, sample_block in ((37, 97), (64, 13), (1, 16384), (8192, 7)):
         monkeypatch.setattr(trajectory, "MOVE_BLOCK", move_block)
         monkeypatch.setattr(trajectory, "SAMPLE_BLOCK", sample_block)
-        monkeypatch.setattr(trajectory, "cores", lambda: 2)
         tr = sample(plan, m, rate)
         for name in ("t", "q", "qd", "qdd", "qddd", "move"):
             np.testing.assert_array_equal(getattr(tr, name), getattr(ref, name),
