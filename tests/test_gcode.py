@@ -11,10 +11,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pcbgantry.board.gcode import ARC_CCW, ARC_CW, DWELL, LINE, RAPID, parse_gcode, read_gcode
+from pcbgantry.board import gcode
+from pcbgantry.board.gcode import ARC_CCW, ARC_CW, DWELL, LINE, RAPID, read_gcode
 from pcbgantry.errors import InputError
 
 PI = math.pi
+
+
+def parse_gcode(text, path="<gcode>"):
+    """Most tests here parse from a known start, the work origin (as a program that gave
+    G0 X0 Y0 Z0 first); the start where the tool is (unknown axes) has its own tests below."""
+    return gcode.parse_gcode(text, path, start=(0.0, 0.0, 0.0))
 
 
 def rows(prog):
@@ -290,10 +297,11 @@ def _walk_feed_length(text: str) -> tuple[float, str]:
     """Total G1/G2/G3 length by a separate, simple route: whitespace-split words, arcs flattened.
 
     Knows only what these CAM files use outside canned cycles (absolute, G91.1 arcs, G20/G21);
-    lines inside G81 cycles are skipped, their strokes are checked separately.
+    lines inside G81 cycles are skipped, their strokes are checked separately. An axis is
+    unknown until the file gives it; a move from an unknown coordinate is not counted.
     """
     scale, mode, in_cycle = 1.0, None, False
-    x = y = z = 0.0
+    x = y = z = math.nan
     total = 0.0
     for raw in text.splitlines():
         raw = re.sub(r"\(.*?\)", " ", raw).split(";")[0]
@@ -319,7 +327,9 @@ def _walk_feed_length(text: str) -> tuple[float, str]:
             continue
         nx, ny, nz = words.get("X", x), words.get("Y", y), words.get("Z", z)
         if mode == 1:
-            total += math.dist((x, y, z), (nx, ny, nz))
+            d = [b - a for a, b in zip((x, y, z), (nx, ny, nz)) if not (math.isnan(a) and math.isnan(b))]
+            if not any(math.isnan(v) for v in d):
+                total += math.hypot(*d)
         elif mode in (2, 3):
             cx, cy = x + words.get("I", 0.0), y + words.get("J", 0.0)
             a0 = math.atan2(y - cy, x - cx)
@@ -347,9 +357,17 @@ def test_corpus_program_parses_and_feed_length(corpus, rel):
     ref, ref_units = _walk_feed_length(path.read_text())
     assert prog.units == ref_units
     feed = (prog.kind == LINE) | (prog.kind == ARC_CW) | (prog.kind == ARC_CCW)
-    mine = float(prog.lengths()[feed & ~prog.drill].sum())
+    # a move's length is unknown exactly when it goes from where the tool is to a given coordinate
+    L = prog.lengths()
+    from_tool = (np.isnan(prog.start) & ~np.isnan(prog.end)).any(axis=1)
+    assert np.array_equal(np.isnan(L), from_tool & (prog.kind != DWELL))
+    mine = float(np.nansum(L[feed & ~prog.drill]))
     assert mine == pytest.approx(ref, rel=1e-6, abs=1e-9)
-    assert np.all(np.isfinite(prog.end)) and np.all(prog.feed[feed] > 0)
+    assert np.all(prog.feed[feed] > 0)
+    # each axis is unknown (where the tool is) only until the program first gives it
+    for k in range(3 if len(prog) else 0):
+        given = np.isfinite(prog.end[:, k])
+        assert given.any() and given[np.argmax(given):].all()
 
 
 def test_corpus_multivibrator_is_inch(corpus):

@@ -8,7 +8,11 @@ Why our own parser: none on PyPI is both kept up and right (see design.md sectio
 
 Decisions (the field's controllers differ here; these are the choices and why):
 
-- Start position: the program starts at work (0, 0, 0); the first move starts there.
+- Start position: where the tool is, as a controller runs it. An axis is unknown (NaN in the
+  rows) until the program first gives it an absolute value; a move before that keeps the axis
+  where the tool is (``join_parts`` fills it in from the tool's position when the program is
+  planned). What needs the position of an unknown axis (an arc, an incremental G91 move, G92 on
+  that axis, a canned cycle) is an error: give an absolute value first.
 - Words on one line apply in LinuxCNC's order (F, S, T, M6, spindle, dwell G4, plane, units,
   distance modes, G92, motion, stop), except that G20/G21 on a line already applies to that
   line's F and axis words (as GRBL does). Feed is kept physical (mm/s) when units change later.
@@ -58,6 +62,7 @@ class Program:
 
     Row ``i`` goes from ``start[i]`` to ``end[i]``; ``start[i] == end[i-1]``. Arc rows (ARC_CW,
     ARC_CCW, plane XY) have their centre in ``centre``; Z may change along an arc (helix).
+    A coordinate is NaN while the program has not given that axis yet (where the tool is).
     """
 
     path: str
@@ -104,8 +109,11 @@ class Program:
         return (r0 + r1) / 2
 
     def lengths(self) -> np.ndarray:
-        """Path length of each row in mm; arcs exact, including the Z of a helix."""
+        """Path length of each row in mm; arcs exact, including the Z of a helix. NaN for a row
+        from where the tool is to a given coordinate (an axis unknown at its start, known at its
+        end); an axis unknown at both ends does not move."""
         d = self.end - self.start
+        d[np.isnan(self.start) & np.isnan(self.end)] = 0.0
         out = np.sqrt((d * d).sum(axis=1))
         arc = (self.kind == ARC_CW) | (self.kind == ARC_CCW)
         if arc.any():
@@ -134,12 +142,16 @@ class Program:
                     p = np.column_stack([c[hit, 0] + r[hit] * math.cos(q), c[hit, 1] + r[hit] * math.sin(q), z[hit]])
                     pts.append(p)
         p = np.concatenate(pts)
-        lo, hi = p.min(axis=0), p.max(axis=0)
+        # over the known coordinates; None when X or Y is never given, Z NaN when Z is never given
+        lo, hi = np.fmin.reduce(p, axis=0), np.fmax.reduce(p, axis=0)
+        if np.isnan(lo[:2]).any():
+            return None
         return (float(lo[0]), float(lo[1]), float(lo[2]), float(hi[0]), float(hi[1]), float(hi[2]))
 
     @property
     def bounds_mm(self) -> tuple[float, ...] | None:
-        """(xmin, ymin, zmin, xmax, ymax, zmax) of all motion incl. rapids and arc bulges, or None."""
+        """(xmin, ymin, zmin, xmax, ymax, zmax) of all motion incl. rapids and arc bulges, over the
+        coordinates the program gives (not where the tool is before it gives them), or None."""
         return self._bounds(self.kind != DWELL)
 
     @property
@@ -148,9 +160,9 @@ class Program:
         return self._bounds((self.kind == LINE) | (self.kind == ARC_CW) | (self.kind == ARC_CCW))
 
     def feed_length(self) -> float:
-        """Total length of feed moves (lines and arcs) in mm."""
+        """Total length of feed moves (lines and arcs) in mm, of those whose length is known."""
         feedrows = (self.kind == LINE) | (self.kind == ARC_CW) | (self.kind == ARC_CCW)
-        return float(self.lengths()[feedrows].sum())
+        return float(np.nansum(self.lengths()[feedrows]))
 
 
 # --- tokenising -------------------------------------------------------------------------------
@@ -214,8 +226,9 @@ def _gname(code: int) -> str:
 
 
 class _Parser:
-    def __init__(self, path: str):
+    def __init__(self, path: str, start=None):
         self.path = path
+        self.start = [math.nan] * 3 if start is None else [float(v) for v in start]
         self.warnings: list[str] = []
         self.scale = 1.0  # mm per program unit
         self.units: str | None = None
@@ -224,7 +237,7 @@ class _Parser:
         self.arc_absolute = False
         self.motion: int | None = None  # RAPID..ARC_CCW, or a canned cycle code, or None (G80)
         self.feed = math.nan  # mm/s
-        self.pos = [0.0, 0.0, 0.0]  # mm, the start frame
+        self.pos = list(self.start)  # mm, the start frame; NaN: not given yet (where the tool is)
         self.offset = [0.0, 0.0, 0.0]  # G92 offset, mm: start frame = program + offset
         self.saved_offset = [0.0, 0.0, 0.0]
         self.retract_r = False  # G99
@@ -246,6 +259,10 @@ class _Parser:
 
     def err(self, msg: str) -> InputError:
         return InputError(msg, self.path, self.lineno)
+
+    def unknown(self, k: int, before: str) -> InputError:
+        a = _AXES[k]
+        return self.err(f"{a} is not known yet: give an absolute {a} (G90) before {before}")
 
     def warn(self, msg: str) -> None:
         self.warnings.append(f"{self.path}:{self.lineno}: {msg}")
@@ -338,6 +355,9 @@ class _Parser:
                             if z is not None:
                                 pz = float(z) * sc + off[2]
                         else:
+                            for k, v in enumerate((x, y, z)):
+                                if v is not None and self.pos[k] != self.pos[k]:
+                                    raise self.unknown(k, "an incremental (G91) move of it")
                             if x is not None:
                                 px += float(x) * sc
                             if y is not None:
@@ -534,6 +554,8 @@ class _Parser:
             if a in w:
                 if self.absolute:
                     out.append(w[a] * s + self.offset[k])
+                elif p[k] != p[k]:
+                    raise self.unknown(k, "an incremental (G91) move of it")
                 else:
                     out.append(p[k] + w[a] * s)
             else:
@@ -546,6 +568,8 @@ class _Parser:
                 raise self.err("G92 without axis words")
             for k, a in enumerate(_AXES):
                 if a in w:
+                    if self.pos[k] != self.pos[k]:
+                        raise self.unknown(k, f"G92 {a} (it sets the offset from where the tool is)")
                     # the current point gets program coordinate w[a]
                     self.offset[k] = self.pos[k] - w[a] * self.scale
             self.saved_offset = list(self.offset)
@@ -564,9 +588,14 @@ class _Parser:
             raise self.err("K word in an XY-plane (G17) arc")
         if "P" in w and w["P"] != 1:
             raise self.err("unsupported: arc with P turns")
+        for k in (0, 1):
+            if self.pos[k] != self.pos[k]:
+                raise self.unknown(k, "an arc (it starts where the tool is)")
         feed = self.need_feed()
         sx, sy, sz = self.pos
         ex, ey, ez = self.target(w)
+        if sz != sz and ez == ez:
+            raise self.unknown(2, "a helical arc (one with a Z word)")
         s = self.scale
         if "R" in w:
             if "I" in w or "J" in w:
@@ -636,6 +665,8 @@ class _Parser:
         if reps != w.get("L", 1) or reps < 0:
             raise self.err("L must be a whole number of repeats")
         x0, y0, z0 = self.pos
+        if z0 != z0:
+            raise self.unknown(2, f"a canned cycle {_gname(code)} (it starts from the Z where the tool is)")
         if self.cycle_initial_z is None:
             self.cycle_initial_z = z0
         initial = self.cycle_initial_z
@@ -667,6 +698,9 @@ class _Parser:
             else:
                 tx = self.pos[0] + w.get("X", 0.0) * s
                 ty = self.pos[1] + w.get("Y", 0.0) * s
+            for k, v in enumerate((tx, ty)):
+                if v != v:
+                    raise self.unknown(k, f"a canned cycle {_gname(code)} at where the tool is")
             x, y, z = self.pos
             if z < r_plane:  # preliminary: come up to R before moving across
                 self.rapid_to(x, y, r_plane)
@@ -702,7 +736,7 @@ class _Parser:
         end = f[:, :3].copy()
         start = np.empty_like(end)
         if n:
-            start[0] = 0.0
+            start[0] = self.start
             start[1:] = end[:-1]
         centre = np.full((n, 2), np.nan)
         if self.arcs:
@@ -730,15 +764,17 @@ class _Parser:
         )
 
 
-def _parse_lines(lines, path: str) -> Program:
-    p = _Parser(path)
+def _parse_lines(lines, path: str, start=None) -> Program:
+    p = _Parser(path, start)
     n = p.run(lines)
     return p.finish(n)
 
 
-def parse_gcode(text: str, path: str = "<gcode>") -> Program:
-    """Parse G-code text into a ``Program``; raises InputError (path:line: what) on what it cannot run."""
-    return _parse_lines(io.StringIO(text), path)
+def parse_gcode(text: str, path: str = "<gcode>", start=None) -> Program:
+    """Parse G-code text into a ``Program``; raises InputError (path:line: what) on what it cannot run.
+    ``start``: the tool's position in mm work coordinates when the program begins, if known (by
+    default it is not: each axis is NaN until the program gives it)."""
+    return _parse_lines(io.StringIO(text), path, start)
 
 
 def read_gcode(path: str) -> Program:
