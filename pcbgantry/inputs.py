@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Sequence
@@ -73,15 +74,19 @@ def describe(value) -> dict:
     # G-code program
     from .board.gcode import RAPID, DWELL
 
+    # a move from where the tool is (before the program gives an axis) has no known length: the
+    # lengths are of the other moves, and how many were left out is said
     lengths = value.lengths()
     kind = np.asarray(value.kind)
+    known = ~np.isnan(lengths)
     b = value.bounds_mm
     d = {"path": value.path, "kind": "gcode", "role": "toolpath", "units": value.units,
          "bounds_mm": None if b is None else [float(b[0]), float(b[1]), float(b[3]), float(b[4])],
-         "bounds_z_mm": None if b is None else [float(b[2]), float(b[5])],
+         "bounds_z_mm": None if b is None or math.isnan(b[2]) else [float(b[2]), float(b[5])],
          "n_lines": int(value.n_lines),
-         "rapid_length_mm": float(lengths[kind == RAPID].sum()),
-         "feed_length_mm": float(lengths[(kind != RAPID) & (kind != DWELL)].sum())}
+         "rapid_length_mm": float(lengths[known & (kind == RAPID)].sum()),
+         "feed_length_mm": float(lengths[known & (kind != RAPID) & (kind != DWELL)].sum()),
+         "n_moves_unknown_length": int((~known).sum())}
     if value.warnings:
         d["warnings"] = list(value.warnings)
     return d
@@ -106,6 +111,9 @@ def format_description(d: dict) -> str:
     else:
         lines.append(f"  lines: {d['n_lines']}   feed length: {d['feed_length_mm']:.2f} mm   "
                      f"rapid length: {d['rapid_length_mm']:.2f} mm")
+        if d.get("n_moves_unknown_length"):
+            lines.append(f"  lengths leave out {d['n_moves_unknown_length']} moves from where the tool is "
+                         f"(before the program gives their axes)")
     for w in d.get("warnings", []):
         lines.append(f"  warning: {w}")
     return "\n".join(lines)

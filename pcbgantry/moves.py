@@ -109,17 +109,58 @@ def connecting_moves(from_mm: np.ndarray, to_mm: np.ndarray, machine: Machine, s
                  np.zeros(n, np.int32), np.full(n, np.inf), np.zeros(n), [source])
 
 
+def fill_unknown(part: Moves, at_mm: np.ndarray) -> Moves:
+    """``part`` with its unknown (NaN) coordinates filled with the tool's position ``at_mm``.
+
+    A G-code program does not know where the tool is until it gives an axis; its moves before
+    that keep the axis where the tool is (``gcode_to_moves`` leaves it NaN). Filled, a move's
+    kind follows its geometry as in ``gcode_to_moves`` (a rapid or feed move with no XY is a
+    plunge or retract) and a move that turns out to go nowhere is left out."""
+    if not len(part):
+        return part
+    ns, ne = np.isnan(part.start), np.isnan(part.end)
+    rows = ns.any(axis=1) | ne.any(axis=1)
+    if not rows.any():
+        return part
+    at = np.asarray(at_mm, float)
+    start = np.where(ns, at, part.start)
+    end = np.where(ne, at, part.end)
+    kind = part.kind.copy()
+    d = end - start
+    z_only = rows & (np.hypot(d[:, 0], d[:, 1]) < 1e-12) & (d[:, 2] != 0) & ((kind == TRAVEL) | (kind == CUT))
+    kind[z_only] = np.where(d[z_only, 2] < 0, PLUNGE, RETRACT)
+    filled = Moves(start, end, kind, part.feed, part.source, part.arc_radius, part.dwell, part.sources)
+    keep = ~rows | (np.linalg.norm(d, axis=1) > 1e-12) | (kind == DWELL)
+    return filled if keep.all() else filled.take(keep)
+
+
+def fill_parts(parts: Sequence[Moves], machine: Machine) -> list[Moves]:
+    """Every part with ``fill_unknown`` from where the tool is when it begins: home for the
+    first, the end of the part before for the others (what ``join_parts`` plans)."""
+    out = []
+    at = home_mm(machine)
+    for part in parts:
+        part = fill_unknown(part, at)
+        if len(part):
+            at = part.end[-1]
+        out.append(part)
+    return out
+
+
 def join_parts(parts: Sequence[Moves], machine: Machine) -> tuple[Moves, list[int]]:
     """A job's parts (layers, G-code programs) as one continuous move table: from home to the
     first part's first move, and wherever a part's first move does not start where the one
     before ended, the ``connecting_moves`` between them (source "home" for the first, "join"
-    for the others). Returns the table and the row where each part's moves begin in it."""
+    for the others). A part's unknown coordinates (a program before it gives an axis) are where
+    the tool is (``fill_parts``): such a part starts there and needs no connecting moves.
+    Returns the table and the row where each part's moves begin in it."""
     out: list[Moves] = []
     first_rows: list[int] = []
     at = home_mm(machine)
     source = HOME_SOURCE
     n = 0
     for part in parts:
+        part = fill_unknown(part, at)
         if len(part):
             if np.abs(part.start[0] - at).max() > 1e-9:
                 link = connecting_moves(at, part.start[0], machine, source)
@@ -295,7 +336,8 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
     """A parsed G-code ``Program`` to moves in machine mm.
 
     Its coordinates are work coordinates (as after G54/G92): XY are placed like a board, and work
-    Z = 0 is the board surface at machine Z = ``tool.surface_z_mm``. Arcs are split by chord
+    Z = 0 is the board surface at machine Z = ``tool.surface_z_mm``. Coordinates the program has
+    not given yet stay NaN (where the tool is: ``join_parts`` fills them). Arcs are split by chord
     tolerance (GRBL). Kinds: pure Z moves are plunge (down) or retract (up), canned-cycle strokes
     drill, G0 with XY travel, G1/G2/G3 with XY cut, G4 dwell.
     """
@@ -336,6 +378,10 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
     f1 = (j + 1) / k
     start = s3[row] + (e3[row] - s3[row]) * f0[:, None]  # straight rows and Z of helices
     end = s3[row] + (e3[row] - s3[row]) * f1[:, None]
+    whole = k == 1  # a row of one chord is its ends exactly (and a NaN start leaves its end given)
+    if whole.any():
+        start[whole] = s3[row[whole]]
+        end[whole] = e3[row[whole]]
     arc_rows = is_arc[row]
     if arc_rows.any():
         ra = row[arc_rows]
@@ -352,8 +398,12 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
         last = arc_rows & (j == k - 1)
         end[last, :2] = e3[row[last], :2]
 
-    xy_len = np.hypot(end[:, 0] - start[:, 0], end[:, 1] - start[:, 1])
-    dz = end[:, 2] - start[:, 2]
+    # an axis the program has not given yet (NaN at both ends) does not move; one NaN at one end
+    # is a move from where the tool is, of unknown length until join_parts fills it
+    d = end - start
+    d[np.isnan(start) & np.isnan(end)] = 0.0
+    xy_len = np.hypot(d[:, 0], d[:, 1])
+    dz = d[:, 2]
     g = gk[row]
     kind = np.where(g == RAPID, TRAVEL, CUT).astype(np.int8)
     z_only = (xy_len < 1e-12) & (np.abs(dz) > 0)
@@ -377,7 +427,7 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
     sources = [f"{program.path}:{int(l)}" for l in uniq]
     dwell = np.asarray(program.dwell, float)[row]
     moves = Moves(start, end, kind, feed, source.astype(np.int32), radius[row], dwell, sources)
-    keep = (np.linalg.norm(end - start, axis=1) > 1e-12) | (kind == DWELL)
+    keep = ~(np.linalg.norm(d, axis=1) <= 1e-12) | (kind == DWELL)
     return moves.take(keep)
 
 

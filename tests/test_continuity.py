@@ -147,7 +147,10 @@ ARDUINO = ["arduino-shield_back.ngc", "arduino-shield_drill.ngc", "arduino-shiel
            "arduino-shield_outline.ngc"]
 
 
-def test_arduino_shield_programs_are_joined_by_retract_travel_plunge_at_the_safe_height():
+def test_arduino_shield_programs_start_where_the_tool_is():
+    """Each program starts where the tool is (home, then where the program before ended), as a
+    controller runs it: nothing is inserted between them, and the tool never goes below the safe
+    height anywhere but at the points the programs give (no plunge at the work origin)."""
     m = default_machine()
     t = m.tool
     safe_z = t.surface_z_mm + t.pen_up_mm
@@ -156,44 +159,50 @@ def test_arduino_shield_programs_are_joined_by_retract_travel_plunge_at_the_safe
     mv = job.moves
     assert_continuous(mv.start, mv.end)
     assert_within_joint_speed(job.plan, m)
+    assert np.isfinite(mv.start).all() and np.isfinite(mv.end).all()
+    assert not any(s in ("home", "join") for s in mv.sources)  # no connecting moves at all
 
-    # each program's rows are the program as gcode_to_moves places it, unchanged
-    parts = []
+    at = home_mm(m)
+    given_xy = []  # every XY a program gives, placed on the machine
     for lj, p in zip(job.layers, paths):
-        part = gcode_to_moves(read_gcode(p), m, lj.placement)
-        assert lj.n_moves == len(part)
-        assert np.array_equal(mv.start[lj.first_move:lj.first_move + lj.n_moves], part.start)
-        assert np.array_equal(mv.end[lj.first_move:lj.first_move + lj.n_moves], part.end)
-        parts.append(part)
+        prog = read_gcode(p)
+        # the program's first motion is a pure Z move (G00 Z40): it starts where the tool is
+        assert np.array_equal(mv.start[lj.first_move], at)
+        assert np.array_equal(mv.end[lj.first_move][:2], at[:2])
+        assert mv.end[lj.first_move][2] == pytest.approx(t.surface_z_mm + 40.0)
+        # the rows with every axis given are the program's, placed as for the file alone
+        ok = np.isfinite(prog.end).all(axis=1)
+        xy = lj.placement.apply(prog.end[ok, :2])
+        given_xy.append(xy)
+        first_given = np.argmax(np.isfinite(prog.end[:, :2]).all(axis=1))
+        # before the program gives X and Y, the tool stays at the XY where the part began
+        part = mv.take(np.arange(lj.first_move, lj.first_move + lj.n_moves))
+        src_line = np.array([int(part.source_of(i).rsplit(":", 1)[1]) for i in range(len(part))])
+        before = src_line < prog.line[first_given]
+        assert np.array_equal(part.end[before, :2], np.broadcast_to(at[:2], part.end[before, :2].shape))
+        at = part.end[-1]
+    given = np.unique(np.round(np.concatenate(given_xy), 9), axis=0)
+    low = (mv.start[:, 2] < safe_z - 1e-9) | (mv.end[:, 2] < safe_z - 1e-9)
+    home_xy = home_mm(m)[:2]
+    for i in np.flatnonzero(low):
+        for pt in (mv.start[i, :2], mv.end[i, :2]):
+            at_given = (np.abs(given - pt).max(axis=1) < 1e-6).any()
+            # the one exception: the first program's own G00 Z0.5 over home, then its rapid away
+            assert at_given or np.array_equal(pt, home_xy), (i, mv.source_of(i), pt)
+    for lj in job.layers:  # no move below the safe height at a program's work origin
+        o = lj.placement.apply(np.zeros(2))
+        at_o = low & ((np.abs(mv.start[:, :2] - o).max(1) < 1e-6) | (np.abs(mv.end[:, :2] - o).max(1) < 1e-6))
+        assert not at_o.any()
 
-    # between two programs: from the one's last point to the next one's first, vertical moves
-    # over those two points and travel at the safe height or above
-    gaps_mm = []
-    for before, after in zip(job.layers, job.layers[1:]):
-        a, b = before.first_move + before.n_moves, after.first_move
-        link = mv.take(np.arange(a, b))
-        assert len(link) >= 2 and all(link.source_of(i) == "join" for i in range(len(link)))
-        p, q = mv.end[a - 1], mv.start[b]
-        assert np.array_equal(link.start[0], p) and np.array_equal(link.end[-1], q)
-        assert np.linalg.norm(q - p) > 10  # the programs do not meet: the join is needed
-        gaps_mm.append(float(np.linalg.norm(q - p)))
-        for i in range(len(link)):
-            s, e, kind = link.start[i], link.end[i], int(link.kind[i])
-            if np.array_equal(s[:2], e[:2]):  # vertical, over one of the two points
-                assert any(np.array_equal(s[:2], r[:2]) for r in (p, q))
-                assert kind == (KIND_CODES["retract"] if e[2] > s[2] else KIND_CODES["plunge"])
-            else:
-                assert kind == KIND_CODES["travel"] and s[2] == e[2] and s[2] >= safe_z
-            assert min(s[2], e[2]) >= min(p[2], q[2]) - 1e-12  # never below the two ends
-    assert len(gaps_mm) == 3
+    # the cycle time is less than when each program started at its work origin on the board
+    # (joined by retract / travel / plunge to it, then the program's own G00 Z40 up again)
+    from pcbgantry.board.gcode import parse_gcode
+    from pcbgantry.moves import join_parts
 
-    # the cycle time grows by at least what the joins need: no way between two points is shorter
-    # than the straight line, and no connecting move is faster than the travel feed. "Before" is
-    # the programs' rows one after the other (the way from home to the first, as the job has it)
-    before = Moves.concat([mv.take(np.arange(0, job.layers[0].first_move))] + parts)
-    plan_before = plan_moves(before, m, profile=job.options.profile)
-    need_s = sum(gaps_mm) / t.travel_feed_mm_s
-    assert job.plan.cycle_time >= plan_before.cycle_time + need_s * (1 - 1e-9)
+    parts = [gcode_to_moves(parse_gcode(Path(p).read_text(), p, start=(0, 0, 0)), m, lj.placement)
+             for lj, p in zip(job.layers, paths)]
+    at_origin = plan_moves(join_parts(parts, m)[0], m, profile=job.options.profile)
+    assert job.plan.cycle_time < at_origin.cycle_time
 
 
 def test_a_part_starting_outside_the_travel_is_named_by_its_own_line_not_by_the_join():
@@ -206,9 +215,45 @@ def test_a_part_starting_outside_the_travel_is_named_by_its_own_line_not_by_the_
     b = gcode_to_moves(parse_gcode("G0 X10 Y10 Z1\nG1 X20 F600\n", "b.ngc"), m, Placement((-100.0, 50.0)))
     moves, first_rows = join_parts([a, b], m)
     assert_continuous(moves.start, moves.end)
-    assert first_rows[1] > first_rows[0] + len(a)  # moves between the parts
-    # the join reaches the outside first, but the error names the file's first line
-    assert moves.source_of(first_rows[1] - 1) == "join"
+    # b starts where the tool is (where a ended): its own first line goes outside
+    assert first_rows[1] == first_rows[0] + len(a)
     with pytest.raises(InputError) as e:
         check_travel(moves, m)
     assert e.value.path == "b.ngc" and e.value.line == 1
+
+
+def test_a_program_planned_alone_starts_from_home_with_its_own_z_move():
+    from pcbgantry.board.gcode import parse_gcode
+    from pcbgantry.moves import Placement, from_home
+
+    m = default_machine()
+    home = home_mm(m)
+    prog = parse_gcode("G0 Z5\nG0 X10 Y10\nG1 Z-0.1 F100\n", "a.ngc")
+    mv = from_home(gcode_to_moves(prog, m, Placement((20.0, 30.0))), m)
+    assert_continuous(mv.start, mv.end)
+    assert len(mv) == 3 and not any(s in ("home", "join") for s in mv.sources)
+    z5 = m.tool.surface_z_mm + 5
+    np.testing.assert_array_equal(mv.start[0], home)  # a pure Z move over home's XY
+    np.testing.assert_array_equal(mv.end[0], [home[0], home[1], z5])
+    assert mv.kind[0] == (KIND_CODES["retract"] if z5 > home[2] else KIND_CODES["plunge"])
+    np.testing.assert_array_equal(mv.end[1], [30, 40, z5])
+    np.testing.assert_array_equal(mv.end[2], [30, 40, m.tool.surface_z_mm - 0.1])
+
+
+@pytest.mark.parametrize("text, line, axis", [
+    ("G21 F60\nG2 X1 Y1 I1 J0\n", 2, "X"),  # an arc starts where the tool is
+    ("G2 X1 Y1 I1 J0 F60\n", 1, "X"),
+    ("G0 X0 Y0\nG3 X1 Y1 Z-1 I1 F60\n", 2, "Z"),  # a helix needs the Z it starts from
+    ("G91 G0 X1\n", 1, "X"),
+    ("G0 X1 Y1\nG91\nG1 Z-1 F60\n", 3, "Z"),
+    ("G0 X1\nG92 Y0\n", 2, "Y"),
+    ("G81 X1 Y1 R1 Z-1 F60\n", 1, "Z"),
+    ("G0 Z5\nG81 X1 R1 Z-1 F60\n", 2, "Y"),
+])
+def test_what_needs_an_axis_not_given_yet_is_an_error_naming_the_line(text, line, axis):
+    from pcbgantry.board.gcode import parse_gcode
+    from pcbgantry.errors import InputError
+
+    with pytest.raises(InputError, match=f"{axis} is not known yet: give an absolute {axis}") as e:
+        parse_gcode(text, "a.ngc")
+    assert e.value.path == "a.ngc" and e.value.line == line

@@ -10,7 +10,7 @@ import pytest
 from conftest import corpus_file
 from pcbgantry.board.gcode import read_gcode
 from pcbgantry.machine import default_machine
-from pcbgantry.moves import check_travel, compute_placement, gcode_to_moves
+from pcbgantry.moves import check_travel, compute_placement, fill_unknown, gcode_to_moves, home_mm
 from pcbgantry.planner import plan_moves
 from pcbgantry.trajectory import sample
 
@@ -34,7 +34,8 @@ def corpus_moves(rel):
     m = default_machine()
     b = prog.bounds_mm
     pl = compute_placement((b[0], b[1], b[3], b[4]), m)
-    moves = gcode_to_moves(prog, m, pl)
+    # the program alone, from where the tool is: home
+    moves = fill_unknown(gcode_to_moves(prog, m, pl), home_mm(m))
     check_travel(moves, m)
     return prog, m, moves
 
