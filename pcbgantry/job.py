@@ -21,7 +21,7 @@ from .errors import InputError
 from .machine import Machine, to_json_dict, to_toml
 from .moves import (Placement, check_travel, compute_placement, fill_parts, gcode_to_moves, join_parts,
                     paths_to_moves)
-from .movetable import KIND_NAMES, Moves
+from .movetable import GRID_DECIMALS, KIND_NAMES, Moves
 from .progress import Progress, null_progress
 
 #: /2: moves.csv has arc_radius_mm and dwell_s and exact coordinates, summary.json plan_options and
@@ -268,6 +268,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
     for j, mv, first in zip(jobs, parts, first_rows):
         j.first_move, j.n_moves = first, len(mv)
     check_travel(moves, machine)
+    moves = moves.on_grid()  # so moves.csv holds them exactly
     main = jobs[0].placement if jobs else compute_placement(bounds, machine, options.origin, options.offset, False)
     return jobs, moves, main, warnings
 
@@ -317,34 +318,18 @@ def moves_columns(moves: Moves) -> dict:
             "source": moves.source}
 
 
-def _exact(values: np.ndarray) -> list[str]:
-    """Each value as the shortest decimal that reads back as the same float64 (Python's repr:
-    "8.85", "64.08647000000001", "inf"), a whole number without its ".0"."""
-    return [t[:-2] if t.endswith(".0") else t for t in map(repr, values.tolist())]
-
-
 def write_moves_csv(fh, moves: Moves) -> None:
     """moves.csv to the binary file ``fh``: index,kind,x0_mm,y0_mm,z0_mm,x1_mm,y1_mm,z1_mm,
-    feed_mm_s,arc_radius_mm,dwell_s,source. Numbers are exact (the shortest decimal that reads
-    back as the same float64, ``inf`` for the arc radius of a straight move): the planner is
-    sensitive to the last bit at a reversal (a junction speed from the square root of
-    1 - cos), so re-timing the moves read back gives the plan that was written, to the bit."""
-    from .csvformat import Labels, format_rows, quote
+    feed_mm_s,arc_radius_mm,dwell_s,source (``inf`` for the arc radius of a straight move).
+    Numbers with GRID_DECIMALS decimals, trailing zeros dropped: exact for moves on the grid, as
+    a job's are (``Moves.on_grid``)."""
+    from .csvformat import Labels, write_csv
 
     cols = moves_columns(moves)
-    sources = [quote(t) for t in (moves.sources or [""])]
-    fh.write((",".join(MOVES_COLUMNS) + "\n").encode())
-    for lo in range(0, len(moves), MOVES_CSV_BLOCK):
-        hi = min(len(moves), lo + MOVES_CSV_BLOCK)
-        head = format_rows([cols["index"][lo:hi], Labels(KIND_NAMES, cols["kind"][lo:hi])], [0, None])
-        nums = [_exact(cols[c][lo:hi]) for c in MOVES_COLUMNS[2:-1]]
-        src = [sources[i] for i in (cols["source"][lo:hi].tolist() if moves.sources else [0] * (hi - lo))]
-        rows = [",".join(r) for r in zip(head.decode().splitlines(), *nums, src)]
-        fh.write(("\n".join(rows) + "\n").encode())
-
-
-#: rows of moves.csv formatted at a time (Python's repr is ~1 us a number: 105,000 moves 0.8 s)
-MOVES_CSV_BLOCK = 65536
+    n = len(moves)
+    src = Labels(moves.sources, cols["source"]) if moves.sources else Labels([""], np.zeros(n, np.int64))
+    data = [cols["index"], Labels(KIND_NAMES, cols["kind"])] + [cols[c] for c in MOVES_COLUMNS[2:-1]] + [src]
+    write_csv(fh, MOVES_COLUMNS, data, [0, None] + [GRID_DECIMALS] * 9 + [None], trim_zeros=True)
 
 
 def moves_csv(moves: Moves) -> bytes:

@@ -14,6 +14,12 @@ import numpy as np
 PRINT, CUT, TRAVEL, PLUNGE, RETRACT, DRILL, DWELL = range(7)
 KIND_NAMES = ("print", "cut", "travel", "plunge", "retract", "drill", "dwell")
 KIND_CODES = {n: i for i, n in enumerate(KIND_NAMES)}
+# A job's moves are kept on a grid of 1e-9 of their units (mm, mm/s, s): a number on it, written
+# with this many decimals, reads back as the same float64 (the decimal k e-9 parses to the
+# correctly rounded k / 1e9, which is what the grid holds), so moves.csv is exact and a plan
+# directory re-times to the bit. The planner is that sensitive: at a reversal a junction speed is
+# the square root of a last-bit difference.
+GRID_DECIMALS = 9
 
 
 @dataclass
@@ -59,6 +65,14 @@ class Moves:
             index = np.flatnonzero(index)
         return Moves(self.start[index], self.end[index], self.kind[index], self.feed[index],
                      self.source[index], self.arc_radius[index], self.dwell[index], self.sources)
+
+    def on_grid(self) -> "Moves":
+        """These moves with every number on the 1e-9 grid (``GRID_DECIMALS``; inf stays inf)."""
+        def snap(a):
+            return np.round(a * 10.0 ** GRID_DECIMALS) / 10.0 ** GRID_DECIMALS
+
+        return Moves(snap(self.start), snap(self.end), self.kind, snap(self.feed), self.source,
+                     snap(self.arc_radius), snap(self.dwell), self.sources)
 
     @staticmethod
     def concat(parts: list["Moves"]) -> "Moves":
