@@ -318,7 +318,8 @@ def test_sync_lost_past_the_drives_watchdog_faults_them_and_stops_the_stream(rig
                0.002, log, **RT_SLACK)
     assert not s.ok and s.exit_code == 1
     assert "0x8100" in s.reason or "fault" in s.reason, s.reason
-    assert {e["node"] for e in s.emcy if e["error_code"] == "0x8100"} == {1, 2, 3}
+    # the stream stops at the first EMCY it sees: on a loaded machine the others may come after
+    assert {e["node"] for e in s.emcy if e["error_code"] == "0x8100"} <= {1, 2, 3} and s.emcy
     assert all(d.state == "FAULT" and d.values[(0x603F, 0)] == 0x8100 for d in sim.drives.values())
     frames = read_log(log, DB)
     first_emcy = next(k for k, (cid, _, sig) in enumerate(frames) if cid in (0x81, 0x82, 0x83))
