@@ -38,14 +38,13 @@ from shapely.geometry.base import BaseGeometry
 
 from ..errors import InputError
 from ..parallel import both, geos_map
+from . import limits
 from .detect import looks_like_gerber
 from .layer import Draws, Layer
+from .limits import MAX_COORD_MM
 
 BACKENDS = ("gerbonara", "pygerber")
 
-# No board is 100 m across; a coordinate beyond this is a format error (wrong %FS digits, garbage)
-# and would make arc flattening and geometry sizes meaningless.
-MAX_COORD_MM = 1.0e5
 # One arc never needs more chords than this; beyond it the chord error grows (with a warning).
 MAX_ARC_SEGMENTS = 10_000
 # Upper bound on all flattened points of a layer, so a hostile file cannot exhaust memory.
@@ -238,11 +237,11 @@ class _Features:
         self.warnings: list[str] = []
 
     # apertures
-    def aperture(self, key, obj, make: Callable[[], _Aperture]) -> int:
+    def aperture(self, key, obj, make: Callable[[], _Aperture], line: int | None = None) -> int:
         idx = self._ap_index.get(key)
         if idx is None:
             ap = make()
-            self._check_size(ap.shape.bounds if not ap.shape.is_empty else (0, 0, 0, 0), None)
+            self._check_size(ap.shape.bounds if not ap.shape.is_empty else (0, 0, 0, 0), line)
             idx = self._ap_index[key] = len(self.apertures)
             self.apertures.append(ap)
             self._keep.append(obj)
@@ -250,10 +249,8 @@ class _Features:
 
     # checks
     def _check_size(self, values, line):
-        if values and not max(abs(v) for v in values) <= MAX_COORD_MM:
-            raise InputError(
-                f"coordinate {max(values, key=abs):.6g} mm is beyond any board (limit "
-                f"{MAX_COORD_MM:.0e} mm); check the %FS format digits and units", self.path, line)
+        for v in values:  # each one: NaN is out of range too
+            limits.coord(v, "coordinate", self.path, line)
 
     def _count(self, n, line):
         self.n_points += n
@@ -822,6 +819,7 @@ class _GerbonaraSink:
         self.f = f
         self.failed: BaseException | None = None
         self.regions = 0
+        self.defined_at: dict[int, int] = {}  # id(aperture) -> line of its %AD
         self._go = go
         self._inch = Inch
 
@@ -832,7 +830,10 @@ class _GerbonaraSink:
             return idx
         try:
             return f.aperture(id(ap), ap, lambda: _gerbonara_aperture(ap, f.tol))
-        except Exception as e:  # noqa: BLE001 - raised after the parse, like the old reader
+        except InputError as e:  # raised after the parse, like the old reader
+            self.failed = e.at(f.path, self.defined_at.get(id(ap)))
+            return None
+        except Exception as e:  # noqa: BLE001
             self.failed = e
             return None
 
@@ -978,6 +979,20 @@ def _gerbonara_parser_class():
                         g[k], g[k + 1] = ("-" if v < 0 else ""), f"{abs(v):.{dec}f}"
             return super()._parse_coord(_Groups(tuple(g)))
 
+        def _parse_aperture_definition(self, match):
+            super()._parse_aperture_definition(match)
+            # gerbonara has read the modifiers with float(): check them where they were read
+            mods = [float(v) for v in match["modifiers"].strip(" ,").split("X")] if match["modifiers"] else []
+            k = _INCH if self.file_settings.unit == Inch else 1.0
+            what = f"aperture D{match['number']}"
+            path = self.sink.f.path
+            if match["shape"] in ("C", "R", "O", "P"):
+                _check_standard_aperture(what, match["shape"], mods, k, path, self.lineno)
+            else:
+                for v in mods:
+                    limits.finite(v, f"{what} macro parameter", path, self.lineno)
+            self.sink.defined_at[id(self.aperture_map[int(match["number"])])] = self.lineno
+
         def _parse_region_start(self, match):
             super()._parse_region_start(match)
             self.current_region._pcbg_line = self.lineno
@@ -990,6 +1005,8 @@ def _gerbonara_parser_class():
                 i, j = float(match["I"]), float(match["J"])
                 if nx < 1 or ny < 1:
                     raise SyntaxError("SR step-repeat X and Y counts must be at least 1")
+                k = _INCH if self.file_settings.unit == Inch else 1.0
+                _check_step_repeat(nx, ny, k * i, k * j, self.sink.f.path, self.lineno)
                 if nx == 1 and ny == 1:
                     return  # %SRX1Y1I0J0*% is how many tools say "no repeat"
                 self.step_repeat_coords = [(i * a, j * b) for a in range(nx) for b in range(ny)]
@@ -999,6 +1016,9 @@ def _gerbonara_parser_class():
                     return  # a closing %SR*% with nothing open is harmless
                 coords, block = self.step_repeat_coords, self.step_repeat_objects
                 self.step_repeat_coords = self.step_repeat_objects = None
+                limits.count(len(coords) * len(block), f"step-and-repeat objects ({len(block):,} "
+                             f"objects x {len(coords):,} copies)", limits.MAX_REPEATED_OBJECTS,
+                             self.sink.f.path, self.lineno)
                 for dx, dy in coords:
                     for obj in block:
                         self.target.objects.append(_shifted(obj, dx, dy))
@@ -1322,6 +1342,27 @@ def _shifted(obj, dx, dy):
     return new
 
 
+def _check_standard_aperture(what: str, shape: str, mods, k: float, path, line) -> None:
+    """The modifiers of a standard aperture (C, R, O, P) in file order, ``k`` mm per file unit:
+    sizes 0 or within limits, a polygon's vertex count and rotation sane; else InputError."""
+    sizes = list(mods)
+    if shape == "P":
+        if len(mods) > 1:
+            limits.count(mods[1], f"{what} polygon vertices", limits.MAX_VERTICES, path, line)
+        if len(mods) > 2:
+            limits.coord(mods[2], f"{what} rotation (degrees)", path, line)
+        sizes = mods[:1] + mods[3:]
+    for v in sizes:
+        limits.size(k * v, f"{what} size", path, line)
+
+
+def _check_step_repeat(nx: int, ny: int, i_mm: float, j_mm: float, path, line) -> None:
+    limits.count(nx * ny, "step-and-repeat copies (X count times Y count)", limits.MAX_REPEAT_COPIES,
+                 path, line)
+    limits.coord(i_mm * (nx - 1), "step-and-repeat X extent", path, line)
+    limits.coord(j_mm * (ny - 1), "step-and-repeat Y extent", path, line)
+
+
 def _gerbonara_aperture(ap, tol) -> _Aperture:
     from gerbonara import apertures as ga
     from gerbonara.utils import MM
@@ -1361,13 +1402,13 @@ def _gerbonara_macro_shape(ap, tol) -> BaseGeometry:
     for prim in macro.primitives:
         if isinstance(prim, amp.Comment):
             continue
-        c = prim.Calculator(prim, binding, MM)
+        c = _MacroValues(prim, binding, MM, f"aperture macro {macro.name} {type(prim).__name__}")
         if isinstance(prim, amp.Thermal):
             # Thermal (code 7) has no exposure modifier (centre, outer, inner, gap, rotation);
             # gerbonara 1.5 reads one, so its fields are shifted by one: undo that here
             k = MM(1.0, prim.unit)
-            x, y, d_out, d_in, gap = k * float(c.exposure), c.x, c.y, c.d_outer, c.d_inner
-            rot = float(prim.gap_w.calculate(binding))
+            x, y, d_out, d_in, gap = k * c.exposure, c.x, c.y, c.d_outer, c.d_inner
+            rot = c.plain(prim.gap_w, "rotation")
             g = _thermal(x, y, d_out, d_in, gap, rot, tol)
             exposure = 1
         elif isinstance(prim, amp.Moire):
@@ -1385,7 +1426,8 @@ def _gerbonara_macro_shape(ap, tol) -> BaseGeometry:
                 g = _rect(c.width, c.height, c.x, c.y, rot)
             elif isinstance(prim, amp.Polygon):
                 cx, cy = _rotate_pts(np.array([[c.x, c.y]]), rot)[0]
-                g = _regular_polygon(c.diameter, c.n_vertices, rot, cx, cy)
+                n = c.count("n_vertices", limits.MAX_VERTICES)
+                g = _regular_polygon(c.diameter, n, rot, cx, cy)
             elif isinstance(prim, amp.Outline):
                 pts = np.array([(c(x), c(y)) for x, y in prim.points], dtype=float)
                 g = _outline(_rotate_pts(pts, rot))
@@ -1396,6 +1438,42 @@ def _gerbonara_macro_shape(ap, tol) -> BaseGeometry:
         else:
             shape = shapely.difference(shape, g)
     return shape
+
+
+class _MacroValues:
+    """A macro primitive's values (mm; rotations in degrees), each evaluated when read and
+    checked: an expression that cannot be evaluated (a division by zero) or a value beyond
+    limits.MAX_COORD_MM is an InputError (the caller adds the aperture's %AD line)."""
+
+    def __init__(self, prim, binding, unit, what: str):
+        self._calc = prim.Calculator(prim, binding, unit)
+        self._binding = binding
+        self.what = what
+
+    def _checked(self, evaluate, name: str) -> float:
+        try:
+            v = float(evaluate())
+        except (ArithmeticError, ValueError) as e:
+            raise InputError(f"{self.what}: its {name} cannot be evaluated ({e})") from None
+        return limits.coord(v, f"{self.what} {name}", None, None)
+
+    def __getattr__(self, name: str) -> float:
+        return self._checked(lambda: getattr(self._calc, name), name)
+
+    def __call__(self, expr) -> float:
+        return self._checked(lambda: self._calc(expr), "point")
+
+    def count(self, name: str, limit: int) -> int:
+        """A whole number (vertices, rings) from 0 to ``limit``, rounded."""
+        try:
+            v = float(getattr(self._calc, name))
+        except (ArithmeticError, ValueError) as e:
+            raise InputError(f"{self.what}: its {name} cannot be evaluated ({e})") from None
+        return limits.count(round(v) if math.isfinite(v) else v, f"{self.what} {name}", limit, None, None)
+
+    def plain(self, expr, name: str) -> float:
+        """An expression without a unit (a rotation)."""
+        return self._checked(lambda: expr.calculate(self._binding), name)
 
 
 def _vector_line(w, x1, y1, x2, y2, deg) -> BaseGeometry:
@@ -1426,7 +1504,7 @@ def _moire(c, tol) -> BaseGeometry:
     x, y, rot = c.x, c.y, c.rotation
     pitch = c.line_thickness + c.gap_w
     g = _EMPTY
-    for i in range(int(round(c.num_circles))):
+    for i in range(c.count("num_circles", limits.MAX_MOIRE_RINGS)):
         d = c.d_outer - 2 * i * pitch
         if d <= 0:
             break
@@ -1470,7 +1548,11 @@ def _read_gerbonara(path: str, text: str, f: _Features, fast: bool = True) -> st
         warnings.simplefilter("always")
         try:
             parser.parse(text, filename=path)
+        except InputError as e:
+            raise e.at(path, parser.lineno or None) from None
         except (SyntaxError, ValueError, KeyError, IndexError, TypeError, AttributeError) as e:
+            if isinstance(e.__cause__, InputError):  # a check inside one of gerbonara's statements
+                raise e.__cause__.at(path, parser.lineno or None) from None
             msg = str(e)
             m = re.match(r'.*?:\d+ "[^"]*": (.*)', msg, re.DOTALL)
             raise InputError(f"bad Gerber statement: {m[1] if m else msg}", path,
@@ -1509,7 +1591,7 @@ def _pg_dark(transform) -> bool:
     return transform.polarity in (Polarity.Dark, Polarity.DarkRegion)
 
 
-def _pg_aperture(ap, tol) -> _Aperture:
+def _pg_aperture(ap, tol, path, line) -> _Aperture:
     from pygerber.gerberx3.parser2.apertures2.circle2 import Circle2
     from pygerber.gerberx3.parser2.apertures2.macro2 import Macro2
     from pygerber.gerberx3.parser2.apertures2.obround2 import Obround2
@@ -1519,22 +1601,29 @@ def _pg_aperture(ap, tol) -> _Aperture:
     def hole(a):
         return _pg_num(a.hole_diameter) if getattr(a, "hole_diameter", None) is not None else None
 
-    if isinstance(ap, Circle2):  # NoCircle2 (regions' pseudo aperture) is a Circle2 of size 0
+    def check(shape, *mods):  # pygerber's numbers are in mm already
+        _check_standard_aperture("aperture", shape, [m for m in mods if m is not None], 1.0, path, line)
+
+    if isinstance(ap, Circle2):
+        check("C", _pg_num(ap.diameter), hole(ap))  # NoCircle2 (regions' pseudo aperture) is a Circle2 of size 0
         return _Aperture.circle(_pg_num(ap.diameter), hole(ap), tol)
     if isinstance(ap, Obround2):
         w, h = _pg_num(ap.x_size), _pg_num(ap.y_size)
+        check("O", w, h, hole(ap))
         g = shapely.affinity.rotate(_obround(w, h, tol), float(ap.rotation), origin=(0, 0))
         return _Aperture.from_shape(_with_hole(g, hole(ap), tol), min(w, h))
     if isinstance(ap, Rectangle2):
         w, h = _pg_num(ap.x_size), _pg_num(ap.y_size)
+        check("R", w, h, hole(ap))
         return _Aperture.from_shape(_with_hole(_rect(w, h, 0, 0, float(ap.rotation)), hole(ap), tol), min(w, h))
     if isinstance(ap, Polygon2):
         d = _pg_num(ap.outer_diameter)
+        check("P", d, float(ap.number_vertices), float(ap.rotation), hole(ap))
         g = _regular_polygon(d, ap.number_vertices, float(ap.rotation))
         return _Aperture.from_shape(_with_hole(g, hole(ap), tol), d)
     if isinstance(ap, Macro2):
-        sub = _Features("", tol)
-        _pg_commands(ap.command_buffer, sub, 0)
+        sub = _Features(path, tol)
+        _pg_commands(ap.command_buffer, sub, line)
         runs, _, _, unions, shape = _build(sub)
         return _Aperture.from_shape(paint_runs(runs, unions) if shape is None else shape)
     raise InputError(f"unsupported pygerber aperture {type(ap).__name__}")
@@ -1557,6 +1646,9 @@ def _pg_commands(buffer, f: _Features, line: int, counts: dict | None = None, li
             contours: list[list] = []
             prev = None
             for c in cmd.command_buffer:
+                if isinstance(c, Flash2):
+                    raise InputError("a flash (D03) inside a region (G36/G37): regions hold only "
+                                     "D01 draws and D02 moves", f.path, ln)
                 p1, p2 = _pg_xy(c.start_point), _pg_xy(c.end_point)
                 if prev is None or p1 != prev:
                     contours.append([])
@@ -1572,7 +1664,7 @@ def _pg_commands(buffer, f: _Features, line: int, counts: dict | None = None, li
             _pg_commands(cmd.command_buffer, f, ln, counts)
         else:
             ap = cmd.aperture
-            a = f.aperture(id(ap), ap, lambda: _pg_aperture(ap, f.tol))
+            a = f.aperture(id(ap), ap, lambda: _pg_aperture(ap, f.tol, f.path, ln), ln)
             if isinstance(cmd, Flash2):
                 counts["flashes"] += 1
                 f.flash(*_pg_xy(cmd.flash_point), a, dark, ln)
