@@ -319,7 +319,7 @@ def cmd_info(args) -> int:
     values = read_inputs(args.files, kind=args.kind, gerber_backend=args.gerber_backend, progress=_progress(args))
     described = [describe(v) for v in values]
     if args.json:
-        print(json.dumps(described, indent=2))
+        print(json.dumps(described, indent=2, allow_nan=False))
     else:
         print("\n\n".join(format_description(d) for d in described))
     return 0
@@ -396,7 +396,7 @@ def cmd_machine(args) -> int:
         raise InputError("machine: choose an action (show)")
     m = machine_mod.load(args.machine)
     if args.json:
-        print(json.dumps(machine_mod.to_json_dict(m), indent=2))
+        print(json.dumps(machine_mod.to_json_dict(m), indent=2, allow_nan=False))
     elif args.toml:
         sys.stdout.write(machine_mod.to_toml(m))
     else:

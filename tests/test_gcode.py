@@ -254,8 +254,12 @@ def test_tool_change_and_pause_warn():
 
 
 def test_huge_number_no_blowup():
-    p = parse_gcode("G21 F60\nG1 X1000000000000\n")
-    assert p.lengths()[0] == pytest.approx(1e12)
+    # a coordinate beyond any board (limits.MAX_COORD_MM, 100 m) is refused at its line, not carried
+    p = parse_gcode("G21 F60\nG1 X100000\n")
+    assert p.lengths()[0] == pytest.approx(1e5)
+    with pytest.raises(InputError, match="X 1e\\+12 mm is beyond any board") as e:
+        parse_gcode("G21 F60\nG1 X1000000000000\n", path="a.nc")
+    assert (e.value.path, e.value.line) == ("a.nc", 2)
 
 
 def test_read_gcode_file(tmp_path):

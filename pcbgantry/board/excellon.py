@@ -29,6 +29,7 @@ import re
 import numpy as np
 
 from ..errors import InputError
+from . import limits
 from .layer import Holes, Layer, Slots
 
 MM_PER_INCH = 25.4
@@ -120,7 +121,15 @@ class _Reader:
         else:
             nx = bx + (0.0 if x is None else self.value(x) * s)
             ny = by + (0.0 if y is None else self.value(y) * s)
-        return nx, ny
+        return self.point(nx, ny)
+
+    def point(self, x: float, y: float) -> tuple[float, float]:
+        """(x, y) in mm if both are within limits.MAX_COORD_MM, else InputError at this line."""
+        return (limits.coord(x, "X", self.path, self.lineno), limits.coord(y, "Y", self.path, self.lineno))
+
+    def tool_size(self, num: int, d: float) -> float:
+        """A tool diameter (mm) within limits, else InputError at this line."""
+        return limits.size(d, f"tool T{num} diameter", self.path, self.lineno, positive=True)
 
     # --- tools --------------------------------------------------------------------------------
 
@@ -140,9 +149,7 @@ class _Reader:
         c = vals["C"]
         if "." not in c:
             c = str(self.value(c))
-        d = float(c) * self.scale
-        if not (d > 0 and math.isfinite(d)):
-            raise self.err(f"tool T{num} has no positive diameter")
+        d = self.tool_size(num, float(c) * self.scale)
         if num in self.tools and abs(self.tools[num] - d) > 1e-9:
             self.warn(f"tool T{num} redefined")
         self.tools[num] = d
@@ -176,7 +183,7 @@ class _Reader:
             if self.units is None:
                 self.units = "mm" if unit == "MM" else "inch"
             mm = size * 0.0254 if unit == "MILS" else size * (MM_PER_INCH if unit == "INCH" else 1.0)
-            self.tools.setdefault(num, mm)
+            self.tools.setdefault(num, self.tool_size(num, mm))
 
     def statement(self, s: str) -> None:
         if s[0] == ";":
@@ -291,6 +298,7 @@ class _Reader:
         sx = 0.0 if dx is None else self.value(dx) * self.scale
         sy = 0.0 if dy is None else self.value(dy) * self.scale
         x, y = self.pos
+        self.point(x + count * sx, y + count * sy)  # the last hit within limits: so are the others
         for _ in range(count):
             x, y = x + sx, y + sy
             self.hits.append((x, y, d, self.lineno))
@@ -338,6 +346,7 @@ class _Reader:
         else:
             cx = sx + (0.0 if i is None else self.value(i) * s)
             cy = sy + (0.0 if j is None else self.value(j) * s)
+        cx, cy = self.point(cx, cy)
         r = math.hypot(sx - cx, sy - cy)
         a0 = math.atan2(sy - cy, sx - cx)
         a1 = math.atan2(ey - cy, ex - cx)

@@ -43,6 +43,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from . import limits
+from .limits import MAX_COORD_MM
 
 RAPID, LINE, ARC_CW, ARC_CCW, DWELL = range(5)
 KIND_NAMES = ("rapid", "line", "arc_cw", "arc_ccw", "dwell")
@@ -213,6 +215,15 @@ def _gname(code: int) -> str:
     return f"G{code // 10}" if code % 10 == 0 else f"G{code // 10}.{code % 10}"
 
 
+def _sweep(ax: float, ay: float, bx: float, by: float, ccw: bool) -> float:
+    """The signed sweep (radians, CCW positive) from a to b about the origin, as Program.sweep
+    has it: 2 pi for a full circle (b within FULL_CIRCLE_TOL_MM of a)."""
+    if math.hypot(bx - ax, by - ay) <= FULL_CIRCLE_TOL_MM:
+        return 2 * math.pi if ccw else -2 * math.pi
+    ang = math.atan2(ax * by - ay * bx, ax * bx + ay * by)
+    return ang % (2 * math.pi) if ccw else -((-ang) % (2 * math.pi))
+
+
 class _Parser:
     def __init__(self, path: str):
         self.path = path
@@ -253,11 +264,18 @@ class _Parser:
     # --- rows ---------------------------------------------------------------------------------
 
     def _row(self, kind: int, x: float, y: float, z: float, feed: float, drill: bool = False) -> None:
+        self.check_point(x, y, z)
         self.f.extend((x, y, z, feed))
         self.i.append(self.lineno * 16 + kind * 2 + drill)
         self.pos = [x, y, z]
         self.n += 1
         self.moved = True
+
+    def check_point(self, x: float, y: float, z: float) -> None:
+        """Every row's end point (mm) within limits.MAX_COORD_MM, else InputError at this line
+        (a 400-digit number reads as inf, a big one times 25.4 or a G91 sum overflows to it)."""
+        for a, v in zip(_AXES, (x, y, z)):
+            limits.coord(v, f"{a}", self.path, self.lineno)
 
     def rapid(self, x: float, y: float, z: float) -> None:
         self._row(RAPID, x, y, z, math.nan)
@@ -325,7 +343,7 @@ class _Parser:
                     self.cycle_initial_z = None
                 if mode == RAPID or mode == LINE:
                     if f is not None:
-                        self.feed = float(f) * self.scale / 60.0
+                        self.feed = limits.finite(float(f) * self.scale / 60.0, "feed rate (mm/s)", self.path, n)
                     if x is not None or y is not None or z is not None:
                         px, py, pz = self.pos
                         sc = self.scale
@@ -344,6 +362,9 @@ class _Parser:
                                 py += float(y) * sc
                             if z is not None:
                                 pz += float(z) * sc
+                        if not (-MAX_COORD_MM <= px <= MAX_COORD_MM and -MAX_COORD_MM <= py <= MAX_COORD_MM
+                                and -MAX_COORD_MM <= pz <= MAX_COORD_MM):
+                            self.check_point(px, py, pz)
                         # inline _row: this is the hot loop
                         if mode == RAPID:
                             fext((px, py, pz, nan))
@@ -612,6 +633,15 @@ class _Parser:
                 )
             if r0 == 0:
                 raise self.err("arc with zero radius (centre at the start point)")
+        limits.coord(cx, "arc centre X", self.path, self.lineno, limits.MAX_ARC_CENTRE_MM)
+        limits.coord(cy, "arc centre Y", self.path, self.lineno, limits.MAX_ARC_CENTRE_MM)
+        # no point of the arc is farther from its start than its length or its diameter: within
+        # MAX_COORD_MM of the start, it stays on a board (and its chords are bounded); a long
+        # arc around a huge circle does not
+        r = math.hypot(sx - cx, sy - cy)
+        if min(r * abs(_sweep(sx - cx, sy - cy, ex - cx, ey - cy, kind == ARC_CCW)), 2 * r) > MAX_COORD_MM:
+            raise self.err(f"arc of radius {r / s:.6g} {'inch' if s != 1.0 else 'mm'} reaches beyond "
+                           f"any board (limit {MAX_COORD_MM:.0e} mm from its start)")
         self.arcs.append((self.n, cx, cy))
         self._row(kind, ex, ey, ez, feed)
 

@@ -1680,7 +1680,33 @@ def _pg_commands(buffer, f: _Features, line: int, counts: dict | None = None, li
     return counts
 
 
+# pygerber reads about 10 KB of Gerber (or a few thousand objects) a second: larger files, and
+# step-and-repeat blocks making more objects than this, are refused before it starts
+PYGERBER_MAX_BYTES = 1_000_000
+PYGERBER_MAX_REPEATED_OBJECTS = 20_000
+_SR_OPEN = re.compile(r"%\s*SRX(\d+)Y(\d+)")
+_SR_ANY = re.compile(r"%\s*SR")
+
+
+def _pygerber_bounds(path: str, text: str) -> None:
+    """Refuse, up front, what pygerber would take minutes or hours over: a file beyond
+    PYGERBER_MAX_BYTES, or a step-and-repeat block whose statements times its copies exceed
+    PYGERBER_MAX_REPEATED_OBJECTS (pygerber's parse cannot be interrupted)."""
+    if len(text) > PYGERBER_MAX_BYTES:
+        raise InputError(f"{len(text):,} bytes is beyond what the pygerber backend reads "
+                         f"({PYGERBER_MAX_BYTES:,} bytes); the default backend (gerbonara) reads it", path)
+    for m in _SR_OPEN.finditer(text):
+        line = text.count("\n", 0, m.start()) + 1
+        nx, ny = int(m[1]), int(m[2])
+        _check_step_repeat(nx, ny, 0.0, 0.0, path, line)
+        close = _SR_ANY.search(text, m.end())
+        statements = text.count("*", m.end(), close.start() if close else len(text))
+        limits.count(nx * ny * statements, f"pygerber: step-and-repeat statements x copies "
+                     f"({statements:,} x {nx * ny:,})", PYGERBER_MAX_REPEATED_OBJECTS, path, line)
+
+
 def _read_pygerber(path: str, text: str, f: _Features) -> str:
+    _pygerber_bounds(path, text)
     try:
         from pygerber.gerberx3.parser2.parser2 import Parser2
         from pygerber.gerberx3.state_enums import Unit

@@ -14,6 +14,9 @@ from ..errors import InputError
 # No board is 100 m across: a coordinate (or an offset, a step, an arc centre) beyond this is a
 # format error (wrong format digits, garbage) and would make geometry sizes meaningless.
 MAX_COORD_MM = 1.0e5
+# An arc's centre may lie far beyond the board (a nearly straight arc of a huge radius), not this
+# far: products of such coordinates stay far from overflowing
+MAX_ARC_CENTRE_MM = 1.0e12
 # An aperture, tool or macro primitive size above 10 m is no pen, drill or pad.
 MAX_SIZE_MM = 1.0e4
 # A size that must be positive (a tool diameter) and a non-zero size below 1 nm: rounding garbage.
@@ -27,10 +30,10 @@ MAX_REPEATED_OBJECTS = 500_000
 MAX_MOIRE_RINGS = 100
 
 
-def coord(v: float, what: str, path: str | None, line: int | None) -> float:
-    """``v`` (mm) if it is a finite coordinate within MAX_COORD_MM, else InputError(path, line)."""
-    if not -MAX_COORD_MM <= v <= MAX_COORD_MM:  # NaN fails too
-        raise InputError(f"{what} {v:.6g} mm is beyond any board (limit {MAX_COORD_MM:.0e} mm); "
+def coord(v: float, what: str, path: str | None, line: int | None, limit: float = MAX_COORD_MM) -> float:
+    """``v`` (mm) if it is a finite coordinate within ``limit``, else InputError(path, line)."""
+    if not -limit <= v <= limit:  # NaN fails too
+        raise InputError(f"{what} {v:.6g} mm is beyond any board (limit {limit:.0e} mm); "
                          "check the format digits and units", path, line)
     return v
 
