@@ -292,8 +292,7 @@ class _Reader:
         self.pos = b
 
     def repeat(self, count: int, dx: str | None, dy: str | None) -> None:
-        if count > 1_000_000:
-            raise self.err("repeat count too large")
+        limits.count(count, "repeat count", limits.MAX_REPEAT_COPIES, self.path, self.lineno)
         d = self.diameter()
         sx = 0.0 if dx is None else self.value(dx) * self.scale
         sy = 0.0 if dy is None else self.value(dy) * self.scale

@@ -213,6 +213,34 @@ def _end_neighbours(nb_pts, a_pt, b_pt, n_pts, ends, k):
     return nb
 
 
+# positions whose 2-opt candidates are evaluated together (a block's arrays: its positions x the
+# neighbour list width)
+_TWO_OPT_BLOCK = 1 << 15
+
+
+def _gaining(c0, c1, tour):
+    """Of the moves (min(c0, c1), max(c0, c1)), those that shorten the tour: (i, j, gain), in
+    the order given. ``tour``: entry and exit coordinates per position, edge lengths, n."""
+    ax, ay, bx, by, edge, n = tour
+    i, j = np.minimum(c0, c1), np.maximum(c0, c1)
+    keep = j > i
+    i, j = np.compress(keep, i), np.compress(keep, j)
+    i1 = i + 1
+    jn = np.minimum(j + 1, n)
+    inner = j < n
+    bxi, byi = np.take(bx, i), np.take(by, i)
+    axi, ayi = np.take(ax, i1), np.take(ay, i1)
+    bxj, byj = np.take(bx, j), np.take(by, j)
+    axj, ayj = np.take(ax, jn), np.take(ay, jn)
+    old = np.take(edge, i)
+    old += np.take(edge, j)
+    new = _dist(bxi - bxj, byi - byj)
+    new += np.where(inner, _dist(axi - axj, ayi - ayj), 0.0)
+    gain = old - new
+    good = np.flatnonzero(gain > 1e-9)
+    return i[good], j[good], gain[good]
+
+
 def _two_opt(A, B, order, flip, nb, nb0, deadline, max_rounds):
     """2-opt over positions 1..n (position 0 is the start, fixed). A/B: entry/exit per position.
 
@@ -245,45 +273,36 @@ def _two_opt(A, B, order, flip, nb, nb0, deadline, max_rounds):
         is_exit[rows_b] = True
         is_entry = np.zeros(2 * n + 1, dtype=bool)
         is_entry[rows_a] = True
-        # B-B: exit of position i near exit of position j
-        # (np.take and np.compress: several times faster than fancy and boolean indexing here)
-        nbb = np.take(nb, rows_b, axis=0).ravel()
-        m = np.take(is_exit, nbb)
-        ib = np.flatnonzero(m) // kq + 1
-        jb = np.take(pos, np.compress(m, nbb) >> 1)
-        # A-A: entry of position i+1 near entry of position j+1
-        nba = np.take(nb, rows_a, axis=0).ravel()
-        m = np.take(is_entry, nba)
-        ia = np.flatnonzero(m) // kq
-        ja = np.take(pos, np.compress(m, nba) >> 1) - 1
-        # the start's exit near exits; and reversing the whole tail from any position
-        m0 = (nb0 % 2) == ex_end[nb0 // 2]
-        j0 = pos[nb0[m0] // 2]
-        c0 = np.concatenate([ib, ia, np.zeros(len(j0), dtype=np.int64), np.arange(n)])
-        c1 = np.concatenate([jb, ja, j0, np.full(n, n)])
-        i, j = np.minimum(c0, c1), np.maximum(c0, c1)
-        keep = j > i
-        i, j = np.compress(keep, i), np.compress(keep, j)
         ax, ay, bx, by = A[:, 0].copy(), A[:, 1].copy(), B[:, 0].copy(), B[:, 1].copy()
         # the tour's edges B_i -> A_i+1 (none after the last position): the old lengths
         edge = np.zeros(n + 1)
         _dist(bx[:-1] - ax[1:], by[:-1] - ay[1:], out=edge[:-1])
-        i1 = i + 1
-        jn = np.minimum(j + 1, n)
-        inner = j < n
-        bxi, byi = np.take(bx, i), np.take(by, i)
-        axi, ayi = np.take(ax, i1), np.take(ay, i1)
-        bxj, byj = np.take(bx, j), np.take(by, j)
-        axj, ayj = np.take(ax, jn), np.take(ay, jn)
-        old = np.take(edge, i)
-        old += np.take(edge, j)
-        new = _dist(bxi - bxj, byi - byj)
-        new += np.where(inner, _dist(axi - axj, ayi - ayj), 0.0)
-        gain = old - new
-        good = np.flatnonzero(gain > 1e-9)
-        if len(good) == 0:
+        tour = (ax, ay, bx, by, edge, n)
+        # the candidates a block of positions at a time, keeping only the moves that gain: the
+        # round's memory is the block's and the gaining moves', not positions x list width
+        parts = []
+        for s in range(0, n, _TWO_OPT_BLOCK):
+            # B-B: exit of position i near exit of position j
+            # (np.take and np.compress: several times faster than fancy and boolean indexing here)
+            nbb = np.take(nb, rows_b[s:s + _TWO_OPT_BLOCK], axis=0).ravel()
+            m = np.take(is_exit, nbb)
+            parts.append(_gaining(np.flatnonzero(m) // kq + 1 + s, np.take(pos, np.compress(m, nbb) >> 1), tour))
+        for s in range(0, n, _TWO_OPT_BLOCK):
+            # A-A: entry of position i+1 near entry of position j+1
+            nba = np.take(nb, rows_a[s:s + _TWO_OPT_BLOCK], axis=0).ravel()
+            m = np.take(is_entry, nba)
+            parts.append(_gaining(np.flatnonzero(m) // kq + s, np.take(pos, np.compress(m, nba) >> 1) - 1, tour))
+        # the start's exit near exits; and reversing the whole tail from any position
+        m0 = (nb0 % 2) == ex_end[nb0 // 2]
+        j0 = pos[nb0[m0] // 2]
+        parts.append(_gaining(np.concatenate([np.zeros(len(j0), dtype=np.int64), np.arange(n)]),
+                              np.concatenate([j0, np.full(n, n)]), tour))
+        i = np.concatenate([p[0] for p in parts])
+        j = np.concatenate([p[1] for p in parts])
+        gain = np.concatenate([p[2] for p in parts])
+        if len(gain) == 0:
             break
-        good = good[np.argsort(-gain[good], kind="stable")]
+        good = np.argsort(-gain, kind="stable")
         # best first, skipping moves whose positions a..b+1 meet those of one already taken:
         # the taken ranges are disjoint, kept sorted by start (lo) with their ends (hi)
         lo, hi = [], []
