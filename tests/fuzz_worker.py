@@ -40,7 +40,14 @@ def run(argv: list[str], timeout_s: float) -> dict:
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
-                rc = cli.main(argv)
+                if argv[0] == "__allocate__":  # the harness's own test: memory beyond the limit
+                    bytearray(int(argv[1]))
+                    rc = 0
+                elif argv[0] == "__sleep__":  # and time beyond the alarm
+                    time.sleep(float(argv[1]))
+                    rc = 0
+                else:
+                    rc = cli.main(argv)
             except SystemExit as e:  # argparse
                 rc = e.code if isinstance(e.code, int) else 2
     except Timeout:

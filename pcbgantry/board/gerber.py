@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import logging
 import math
 import re
 import warnings
@@ -1705,8 +1706,29 @@ def _pygerber_bounds(path: str, text: str) -> None:
                      f"({statements:,} x {nx * ny:,})", PYGERBER_MAX_REPEATED_OBJECTS, path, line)
 
 
+class _LogWarnings(logging.Handler):
+    """Collects what pygerber logs (it warns through the root logger, which would otherwise set
+    itself up to print on stderr) as the layer's warnings."""
+
+    def __init__(self, out: list[str]):
+        super().__init__(logging.WARNING)
+        self.out = out
+
+    def emit(self, record) -> None:
+        self.out.append(record.getMessage().split("(See ")[0].strip())
+
+
 def _read_pygerber(path: str, text: str, f: _Features) -> str:
     _pygerber_bounds(path, text)
+    handler = _LogWarnings(f.warnings)
+    logging.root.addHandler(handler)
+    try:
+        return _read_pygerber_logged(path, text, f)
+    finally:
+        logging.root.removeHandler(handler)
+
+
+def _read_pygerber_logged(path: str, text: str, f: _Features) -> str:
     try:
         from pygerber.gerberx3.parser2.parser2 import Parser2
         from pygerber.gerberx3.state_enums import Unit
