@@ -130,7 +130,7 @@ def test_pad_fill_rings_and_hatch():
     layer = make_layer(pads=[big, shapely.Point(30, 5).buffer(1.0)])
     tp = print_paths(layer, PEN, max_rings=3)
     assert tp.stats["n_hatched"] == 2  # the box and the round pad's core (r 1.0 > 3 rings)
-    assert any(p.source == "pour hatch" for p in tp.paths)
+    assert any(p.source.endswith(" pour hatch") for p in tp.paths)
     cov, spill = independent_coverage(layer, tp.paths, PEN)
     assert cov >= 0.98 and spill <= 0.01
 

@@ -851,7 +851,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     _, nlev = _ngon_levels(R, m, pen, step)
     fast = np.flatnonzero(reg & (nlev > 0) & (nlev < max_rings))
     rows, starts = _round_paths(z, beg[fast], c[fast], R[fast], m[fast], pen, step, SIMPLIFY_MM, inner_tol)
-    paths += _row_paths(rows, starts, "pad fill")
+    paths += _row_paths(rows, starts, f"{name} pad fill")
     ink.add_rows(rows, starts)
     # unions of round flashes: every flash filled as a round pad (the overlaps twice), where every
     # flash fits the pen and needs fewer than max_rings rings
@@ -866,7 +866,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     use = ok[g_own]
     g_beg = (np.cumsum(g_n) - g_n)[use]
     rows, starts = _round_paths(g_z, g_beg, g_c[use], g_R[use], g_n[use], pen, step, SIMPLIFY_MM, inner_tol)
-    paths += _row_paths(rows, starts, "pad fill")
+    paths += _row_paths(rows, starts, f"{name} pad fill")
     ink.add_rows(rows, starts)
     fast = np.r_[fast, np.flatnonzero(ok)]
     rest = np.ones(n_pads, dtype=bool)
@@ -882,11 +882,11 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
         thin = geos_map(shapely.simplify, rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
                         preserve_topology=False)
         coords, closed = chain_rings(thin, rown, safe, depth, pen)
-        new = [Path(c, "print", "pad fill", f) for c, f in zip(coords, closed)]
+        new = [Path(c, "print", f"{name} pad fill", f) for c, f in zip(coords, closed)]
         ink.add_paths(new)
         paths += new
     hl, _ = hatch(cores, step)
-    new = paths_from_lines(hl, "print", "pour hatch", closed=False)
+    new = paths_from_lines(hl, "print", f"{name} pour hatch", closed=False)
     ink.add_paths(new)
     paths += new
     timing["pads_s"] = time.perf_counter() - t1
