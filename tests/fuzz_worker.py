@@ -56,7 +56,6 @@ def run(argv: list[str], timeout_s: float) -> dict:
         error = traceback.format_exc()
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
-    cli._LEAVE_WITH_PROCESS.clear()  # what `entry` would drop with the process
     return {"rc": rc, "stdout": out.getvalue(), "stderr": err.getvalue(), "error": error,
             "seconds": time.perf_counter() - t0}
 

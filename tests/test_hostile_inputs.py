@@ -198,7 +198,7 @@ def gcode(tmp_path, body: str) -> str:
     (f"G1 F100 X1\nG1 Z-{BIG}", 4, "Z -inf mm is beyond any board"),
     (f"G1 F{BIG}\nG1 X1", 3, "feed rate (mm/s) inf: not a finite number"),
     ("G20\nG1 F100 X" + "9" * 308, 4, "X inf mm is beyond any board"),  # 1e308 inch overflows to mm
-    ("G91\nG1 F100 X100000\nG1 X1", 5, "X 100001 mm is beyond any board"),
+    ("G0 X0\nG91\nG1 F100 X100000\nG1 X1", 6, "X 100001 mm is beyond any board"),
     ("G0 X1 Y0\nG2 X1 Y0 I" + "9" * 300 + " J0 F100", 4, "arc centre X 1e+300 mm is beyond any board"),
     # a full circle of radius 1e11 mm: 15.7 M chords and 4 GB before
     ("G0 X1 Y0\nG2 X1 Y0 I100000000000 J0 F100", 4, "arc of radius 1e+11 mm reaches beyond any board"),
@@ -217,11 +217,12 @@ def test_gcode_nearly_straight_huge_arc_is_fine(tmp_path, capsys):
 
 
 def test_info_json_is_strict(tmp_path, capsys):
-    # every number info --json prints is finite: strict JSON parsers read it
+    # every number info --json prints is finite: strict JSON parsers read it (the program starts
+    # where the tool is, so its bounds are its one point)
     p = gcode(tmp_path, "G1 F100 X99999.9 Y-99999.9 Z1")
 
     def refuse(c):
         raise ValueError(c)
 
     rc, out, _ = run_cli(capsys, ["info", "--json", "--quiet", p])
-    assert rc == 0 and json.loads(out, parse_constant=refuse)[0]["bounds_mm"] == [0, -99999.9, 99999.9, 0]
+    assert rc == 0 and json.loads(out, parse_constant=refuse)[0]["bounds_mm"] == [99999.9, -99999.9, 99999.9, -99999.9]

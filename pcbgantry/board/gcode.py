@@ -292,7 +292,8 @@ class _Parser:
         """Every row's end point (mm) within limits.MAX_COORD_MM, else InputError at this line
         (a 400-digit number reads as inf, a big one times 25.4 or a G91 sum overflows to it)."""
         for a, v in zip(_AXES, (x, y, z)):
-            limits.coord(v, f"{a}", self.path, self.lineno)
+            if v == v:  # NaN: an axis the program has not given yet (where the tool is)
+                limits.coord(v, f"{a}", self.path, self.lineno)
 
     def rapid(self, x: float, y: float, z: float) -> None:
         self._row(RAPID, x, y, z, math.nan)
