@@ -14,7 +14,7 @@ import sys
 import textwrap
 
 from . import __version__
-from .errors import InputError
+from .errors import InputError, one_line, quote_path
 
 PROG = "pcbgantry"
 
@@ -78,6 +78,9 @@ def _add_reader_options(p: argparse.ArgumentParser) -> None:
                    help="treat every file as this kind instead of detecting it from its content")
     p.add_argument("--gerber-backend", choices=["gerbonara", "pygerber"],
                    help="Gerber parser (default gerbonara; pygerber is slower and reads fewer files)")
+    p.add_argument("--lenient", action="store_true",
+                   help="skip geometry a reader cannot read (a Gerber draw with a stray byte), listing "
+                        "each skip as a warning, instead of refusing the file (exit 2)")
 
 
 def _add_machine_option(p: argparse.ArgumentParser) -> None:
@@ -331,6 +334,16 @@ def build_parser() -> argparse.ArgumentParser:
 # Commands
 
 
+def _print_warnings(warnings) -> None:
+    for w in warnings:
+        print(f"{PROG}: warning: {one_line(w)}", file=sys.stderr)
+
+
+def _readers(args) -> dict:
+    """The reader options given (--kind, --gerber-backend) and --lenient, as keyword arguments."""
+    return {**_given(args, READER_ARGS), "lenient": bool(getattr(args, "lenient", False))}
+
+
 def _progress(args):
     from .progress import Progress
 
@@ -340,7 +353,8 @@ def _progress(args):
 def cmd_info(args) -> int:
     from .inputs import describe, format_description, read_inputs
 
-    values = read_inputs(args.files, progress=_progress(args), **_given(args, READER_ARGS))
+    values = read_inputs(args.files, progress=_progress(args), **_readers(args))
+    _print_warnings(values.warnings)
     described = [describe(v) for v in values]
     if args.json:
         print(json.dumps(described, indent=2, allow_nan=False))
@@ -381,7 +395,7 @@ def load_job(args, **defaults):
         machine = machine_mod.load(args.machine) if args.machine else None
         return load_plan_dir(args.files[0], machine, **_given(args, TIMING_ARGS))
     return run_plan(args.files, machine_mod.load(args.machine), _plan_options(args, **defaults),
-                    progress=_progress(args), **_given(args, READER_ARGS))
+                    progress=_progress(args), **_readers(args))
 
 
 def cmd_plan(args) -> int:
@@ -392,11 +406,10 @@ def cmd_plan(args) -> int:
     check_output_dir(args.output)
     m = machine_mod.load(args.machine)
     opts = _plan_options(args, sample_rate_hz=args.sample_rate)
-    job = run_plan(args.files, m, opts, progress=_progress(args), **_given(args, READER_ARGS))
+    job = run_plan(args.files, m, opts, progress=_progress(args), **_readers(args))
     files = render_outputs(job, csv_trajectory=args.csv, fmt=args.format)
     written = write_all(args.output, files)
-    for w in job.warnings:
-        print(f"{PROG}: warning: {w}", file=sys.stderr)
+    _print_warnings(job.warnings)
     # what summary.json says (made once: 0.16 s on a board of 2.5 M moves)
     _print_plan_summary(json.loads(dict(files)["summary.json"]), written)
     return 0
@@ -450,8 +463,7 @@ def cmd_report(args) -> int:
     a = analyse(job, rate_hz=args.rate, motors=not args.no_motors, margin=margin_of(job.options), progress=progress)
     a.limit_report = job.limit_report
     written = write_all(args.output, report_files(a, args.format))
-    for w in job.warnings:
-        print(f"{PROG}: warning: {w}", file=sys.stderr)
+    _print_warnings(job.warnings)
     s = a.axis_summary()
     print(f"{len(job.moves)} moves, cycle time {job.plan.cycle_time:.3f} s")
     for d in s:
@@ -590,7 +602,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except InputError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
@@ -598,8 +610,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # writing failed after the checks (disk full, a path the OS refuses)
         if isinstance(e, BrokenPipeError):
             return 0
-        where = f"{e.filename}: " if e.filename else ""
-        print(f"{PROG}: error: {where}{e.strerror or e}", file=sys.stderr)
+        where = f"{quote_path(e.filename)}: " if e.filename else ""
+        print(f"{PROG}: error: {one_line(where + str(e.strerror or e))}", file=sys.stderr)
         return 1
 
 

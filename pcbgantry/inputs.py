@@ -10,21 +10,95 @@ from typing import Sequence
 import numpy as np
 
 from .board.layer import Layer
-from .errors import InputError
+from .errors import InputError, quote_path
 from .progress import Progress, null_progress
 
 # Extensions worth trying when a directory is given; the kind is still detected from content.
 _BOARD_SUFFIXES = {".gbr", ".gtl", ".gbl", ".gko", ".gm1", ".ger", ".art", ".pho", ".drl", ".xln",
                    ".exc", ".cnc", ".txt", ".nc", ".ngc", ".gcode", ".tap", ".gc"}
+_HEAD_BYTES = 65536
 
 
-def expand_paths(paths: Sequence[str]) -> list[str]:
-    """Files as given; a directory stands for the board files in it (sorted by name)."""
+def check_input_file(path: str) -> int:
+    """Raise InputError unless ``path`` is a regular file this process may read (a directory,
+    a FIFO, a socket or a device such as /dev/zero is refused before it is opened: reading one
+    blocks or never ends). Standard input (``-``) is not read. Returns the file's size."""
+    import stat
+
+    if path == "-":
+        raise InputError("reading from standard input is not supported: name the file", path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError("no such file", path) from None
+    except OSError as e:
+        raise InputError(f"cannot read file: {e.strerror or e}", path) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError("is a directory, not a board file", path)
+    if not stat.S_ISREG(st.st_mode):
+        what = ("a named pipe (FIFO)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a file")
+        raise InputError(f"is {what}, not a regular file: pcbgantry reads board and G-code files", path)
+    if not os.access(path, os.R_OK):
+        raise InputError("cannot read file: permission denied", path)
+    return st.st_size
+
+
+def _folder_files(folder: str, skipped: list[str]) -> list[str]:
+    """The board and G-code files of a folder, sorted by name: its regular files with a board
+    file's extension, except those whose extension names no format (``.txt``) and whose content
+    is none of Gerber, Excellon or G-code (a LICENSE.txt beside a drill.txt): these, and
+    anything that is not a regular file, are noted in ``skipped`` and left out. A file whose
+    extension names a format is read, and is an error if it is bad."""
+    import stat
+
+    from .board.detect import detect_kind, kind_from_extension
+
+    found = []
+    for q in sorted(Path(folder).iterdir()):
+        suffix = q.suffix.lower()
+        if suffix not in _BOARD_SUFFIXES:
+            continue
+        p = str(q)
+        reason = None
+        try:
+            mode = os.stat(p).st_mode
+        except OSError as e:
+            mode, reason = 0, e.strerror or str(e)
+        if reason is None and stat.S_ISDIR(mode):
+            continue
+        if reason is None and not stat.S_ISREG(mode):
+            reason = "not a regular file"
+        elif reason is None and kind_from_extension(p) is None:
+            try:
+                with open(p, "rb") as fh:
+                    head = fh.read(_HEAD_BYTES)
+                if b"\x00" in head[:4096]:
+                    reason = "binary data"
+                else:
+                    detect_kind(p, head.decode("utf-8", errors="replace"))
+            except OSError as e:
+                reason = e.strerror or str(e)
+            except InputError:
+                reason = "no Gerber, Excellon or G-code statements"
+        if reason is not None:
+            skipped.append(f"{quote_path(p)}: left out of folder {quote_path(folder)}: not a board or "
+                           f"G-code file ({reason}); name it to read it anyway")
+            continue
+        found.append(p)
+    return found
+
+
+def expand_paths(paths: Sequence[str], skipped: list[str] | None = None) -> list[str]:
+    """Files as given; a directory stands for the board and G-code files in it (sorted by name):
+    files with a board file's extension whose kind the content tells (a README, LICENSE.txt or
+    a CAM project file beside them is left out, and said in ``skipped``). A file named
+    explicitly is read whatever it is, and must be a board or G-code file."""
+    skipped = [] if skipped is None else skipped
     out: list[str] = []
     for p in paths:
         if os.path.isdir(p):
-            found = sorted(str(q) for q in Path(p).iterdir()
-                           if q.is_file() and q.suffix.lower() in _BOARD_SUFFIXES)
+            found = _folder_files(p, skipped)
             if not found:
                 raise InputError("directory holds no board or G-code files", p)
             out.extend(found)
@@ -33,17 +107,30 @@ def expand_paths(paths: Sequence[str]) -> list[str]:
     return out
 
 
+class Inputs(list):
+    """What ``read_inputs`` read: a list of Layers and Programs, and ``warnings`` about the
+    reading (files a folder held that were left out)."""
+
+    warnings: list[str]
+
+
 def read_inputs(paths: Sequence[str], kind: str | None = None, gerber_backend: str = "gerbonara",
-                progress: Progress | None = None) -> list:
-    """Read every file: a ``Layer`` for Gerber and Excellon, a ``Program`` for G-code."""
+                progress: Progress | None = None, lenient: bool = False) -> Inputs:
+    """Read every file: a ``Layer`` for Gerber and Excellon, a ``Program`` for G-code.
+
+    Every file is checked first (``check_input_file``). ``lenient``: geometry a reader cannot
+    read (a garbled Gerber draw) is skipped with a warning instead of being an error. Progress
+    is shown by bytes read."""
     from .board import read
 
     progress = progress or null_progress()
-    files = expand_paths(paths)
-    out = []
-    for i, p in enumerate(files):
-        progress.stage(f"reading {Path(p).name}"[:22])
-        out.append(read(p, kind=kind, gerber_backend=gerber_backend))
+    out = Inputs()
+    out.warnings = []
+    files = expand_paths(paths, out.warnings)
+    sizes = [check_input_file(p) for p in files]
+    for p, size in zip(files, sizes):
+        progress.stage(f"reading {Path(p).name}"[:22], total=size, unit="bytes")
+        out.append(read(p, kind=kind, gerber_backend=gerber_backend, progress=progress, lenient=lenient))
     progress.finish()
     return out
 

@@ -186,6 +186,11 @@ def _placed(paths: list, pl: Placement) -> list:
             gc.enable()
 
 
+def _located(path: str, warning: str) -> str:
+    """A reader's warning as the job lists it: beginning with the file (once)."""
+    return warning if warning.startswith(f"{path}:") else f"{path}: {warning}"
+
+
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
                 timings: dict | None = None) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
     """Toolpaths and placement for every input, then the move table (checked against travel)."""
@@ -201,8 +206,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
     layers = [v for v in inputs if isinstance(v, Layer)]
     programs = [v for v in inputs if not isinstance(v, Layer)]
     for l in layers:
-        for w in l.warnings:
-            warnings.append(f"{l.path}: {w}")
+        warnings += (_located(l.path, w) for w in l.warnings)
         if l.is_empty:
             warnings.append(f"{l.path}: empty layer, nothing to do")
     layers = sorted((l for l in layers if not l.is_empty), key=lambda l: _ROLE_ORDER.get(l.role, 2))
@@ -256,8 +260,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         t0 = time.perf_counter()
         mv = gcode_to_moves(prog, machine, pl)
         timings[f"moves:{prog.path}"] = time.perf_counter() - t0
-        for w in prog.warnings:
-            warnings.append(f"{prog.path}: {w}")
+        warnings += (_located(prog.path, w) for w in prog.warnings)
         jobs.append(LayerJob(prog, "gcode", pl))
         parts.append(mv)
     progress.finish()
@@ -274,17 +277,19 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
 
 
 def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind: str | None = None,
-             gerber_backend: str = "gerbonara", progress: Progress | None = None) -> Job:
+             gerber_backend: str = "gerbonara", progress: Progress | None = None, lenient: bool = False) -> Job:
     """Everything `pcbgantry plan` computes, in memory (nothing is written): the moves, timed by
-    ``time_moves`` (with ``options.limit_by_motors`` within what the motors can deliver)."""
+    ``time_moves`` (with ``options.limit_by_motors`` within what the motors can deliver).
+    ``lenient``: geometry a reader cannot read is skipped with a warning, not an error."""
     from .inputs import read_inputs
 
     progress = progress or null_progress()
     timings: dict = {}
     t0 = time.perf_counter()
-    inputs = read_inputs(paths, kind=kind, gerber_backend=gerber_backend, progress=progress)
+    inputs = read_inputs(paths, kind=kind, gerber_backend=gerber_backend, progress=progress, lenient=lenient)
     timings["read"] = time.perf_counter() - t0
     jobs, moves, placement, warnings = build_moves(inputs, machine, options, progress, timings)
+    warnings[:0] = inputs.warnings
     if not len(moves):
         warnings.append("no moves: every input was empty")
     t0 = time.perf_counter()

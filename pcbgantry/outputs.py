@@ -28,8 +28,14 @@ def check_output_dir(path: str | os.PathLike) -> None:
         d = d.parent
     if not d.is_dir():
         raise InputError(f"{d} is a file: the directory cannot be made", str(p))
-    if not os.access(d, os.W_OK | os.X_OK):
-        raise InputError(f"{d} is not writable", str(p))
+    # the one test that tells for every file system (permissions, a read-only mount, /proc and
+    # /sys, which let root pass os.access): make a directory there, and remove it
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".pcbgantry-check.", dir=d))
+    except OSError as e:
+        why = e.strerror or str(e)
+        raise InputError(f"cannot write in {d} ({why})" if d != p else f"cannot write here ({why})",
+                         str(p)) from None
 
 
 def check_output_file(path: str | os.PathLike) -> None:
@@ -60,11 +66,13 @@ def write_with(path: str | os.PathLike, write) -> None:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError):  # say the file that failed, not the temporary name
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from None
         raise
 
 

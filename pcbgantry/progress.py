@@ -1,7 +1,9 @@
-"""A small progress bar on stderr for long work (parsing a large board, planning, streaming).
+"""A small progress bar on stderr for long work (reading a large board, planning, streaming).
 
-Shown only when stderr is a terminal (or ``force=True``); ``--quiet`` turns it off. It redraws at
-most ten times a second so it costs nothing on hot paths.
+Shown only when stderr is a terminal (or ``force=True``); ``--quiet`` turns it off. Work tells it
+how far it got (``set``, ``advance``: the readers report the bytes they have consumed every
+megabyte or so); it redraws the line in place (``\r``) at most ten times a second, so it costs
+nothing on hot paths.
 """
 
 from __future__ import annotations
@@ -18,12 +20,14 @@ class Progress:
         self._total = 0.0
         self._done = 0.0
         self._last = 0.0
+        self._unit = ""
         self._t0 = time.monotonic()
 
-    def stage(self, label: str, total: float = 0.0) -> "Progress":
-        """Start a stage; ``total`` > 0 shows a bar, 0 just the label."""
+    def stage(self, label: str, total: float = 0.0, unit: str = "") -> "Progress":
+        """Start a stage; ``total`` > 0 shows a bar, 0 just the label. ``unit`` "bytes" shows
+        the amount done and the total in MB beside the bar."""
         self.finish()
-        self._label, self._total, self._done = label, float(total), 0.0
+        self._label, self._total, self._done, self._unit = label, float(total), 0.0, unit
         self._t0 = time.monotonic()
         self._draw(force=True)
         return self
@@ -57,6 +61,8 @@ class Progress:
             frac = min(1.0, self._done / self._total)
             bar = "#" * int(frac * 30)
             text = f"\r{self._label:<22} [{bar:<30}] {frac * 100:5.1f}% {el:6.1f}s"
+            if self._unit == "bytes":
+                text += f" {min(self._done, self._total) / 1e6:8.1f}/{self._total / 1e6:.1f} MB"
         else:
             text = f"\r{self._label:<22} {el:6.1f}s"
         self.stream.write(text + ("\n" if end else ""))

@@ -18,11 +18,10 @@ _HEAD_BYTES = 65536
 
 
 def _head(path: str) -> str:
+    from ..inputs import check_input_file
+
+    check_input_file(path)  # a regular file: a FIFO or a device is refused before it is opened
     p = Path(path)
-    if not p.exists():
-        raise InputError("no such file", path)
-    if p.is_dir():
-        raise InputError("is a directory, not a board file", path)
     try:
         with p.open("rb") as fh:
             data = fh.read(_HEAD_BYTES)
@@ -33,11 +32,14 @@ def _head(path: str) -> str:
     return data.decode("utf-8", errors="replace")
 
 
-def read(path: str, kind: str | None = None, gerber_backend: str = "gerbonara", progress=None):
+def read(path: str, kind: str | None = None, gerber_backend: str = "gerbonara", progress=None,
+         lenient: bool = False):
     """Read one board file: a Layer (Gerber, Excellon) or a Program (G-code).
 
     ``kind`` overrides detection ("gerber", "excellon", "gcode"). Raises InputError for a missing,
-    unknown or bad file.
+    unknown or bad file, and for geometry the reader cannot read (a garbled Gerber draw) unless
+    ``lenient``: then it is skipped and said in the warnings. ``progress`` (a
+    ``progress.Progress``) is told the bytes read (``set``) as the reader goes.
     """
     path = str(path)
     head = _head(path)
@@ -48,7 +50,7 @@ def read(path: str, kind: str | None = None, gerber_backend: str = "gerbonara", 
     if kind == "gerber":
         from .gerber import read_gerber
 
-        layer = read_gerber(path, backend=gerber_backend, progress=progress)
+        layer = read_gerber(path, backend=gerber_backend, progress=progress, lenient=lenient)
     elif kind == "excellon":
         from .excellon import read_excellon
 
@@ -56,6 +58,6 @@ def read(path: str, kind: str | None = None, gerber_backend: str = "gerbonara", 
     else:
         from .gcode import read_gcode
 
-        return read_gcode(path)
+        return read_gcode(path, progress=progress)
     layer.role = detect_role(path, kind, head)
     return layer

@@ -36,6 +36,12 @@ _EXT_KIND = {
 }
 
 
+def kind_from_extension(path: str) -> str | None:
+    """The kind a file's extension names ("gerber", "excellon", "gcode"), or None (``.txt``,
+    no extension, an unknown one)."""
+    return _EXT_KIND.get(Path(path).suffix.lower().lstrip("."))
+
+
 def looks_like_gerber(text: str) -> bool:
     """True when ``text`` holds Gerber statements (what garbage and other formats lack)."""
     return bool(_GERBER_STRONG.search(text)) or len(_GERBER_BLOCK.findall(text[:65536])) >= 2

@@ -39,6 +39,7 @@ Decisions (the field's controllers differ here; these are the choices and why):
 from __future__ import annotations
 
 import io
+import itertools
 import math
 import re
 from array import array
@@ -808,10 +809,19 @@ def parse_gcode(text: str, path: str = "<gcode>", start=None) -> Program:
     return _parse_lines(io.StringIO(text), path, start)
 
 
-def read_gcode(path: str) -> Program:
-    """Read and parse a G-code file (streamed line by line, so big files do not sit in memory twice)."""
+def _reported(fh, progress):
+    """The lines of ``fh`` about a megabyte at a time, telling ``progress.set`` the bytes read."""
+    while block := fh.readlines(1 << 20):
+        yield block
+        progress.set(fh.buffer.tell())
+
+
+def read_gcode(path: str, progress=None) -> Program:
+    """Read and parse a G-code file (streamed line by line, so big files do not sit in memory
+    twice); ``progress`` (a ``progress.Progress``) is told the bytes read every megabyte."""
     try:
         with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
-            return _parse_lines(fh, str(path))
+            lines = fh if progress is None else itertools.chain.from_iterable(_reported(fh, progress))
+            return _parse_lines(lines, str(path))
     except OSError as e:
         raise InputError(f"cannot read G-code file: {e.strerror or e}", str(path)) from e

@@ -235,6 +235,7 @@ class _Features:
         self.capped_arcs = 0
         self.counts = {"draws": 0, "flashes": 0, "regions": 0}  # D01 draws, D03 flashes, contours
         self.warnings: list[str] = []
+        self.skipped: list[str] = []  # geometry skipped (lenient reads only), one per statement
 
     # apertures
     def aperture(self, key, obj, make: Callable[[], _Aperture], line: int | None = None) -> int:
@@ -861,6 +862,9 @@ class _GerbonaraSink:
                 f.arc((k * obj.x1, k * obj.y1), (k * obj.x2, k * obj.y2),
                       (k * (obj.x1 + obj.cx), k * (obj.y1 + obj.cy)), bool(obj.clockwise), ap, dark, line)
         elif isinstance(obj, go.Flash):
+            if obj.aperture is None:
+                raise InputError("a flash (D03) before any aperture is selected (no Dnn statement "
+                                 "before it)", f.path, line)
             ap = self.aperture(obj.aperture)
             if ap is not None:
                 f.flash(k * obj.x, k * obj.y, ap, dark, line)
@@ -1290,7 +1294,12 @@ def _gerbonara_parser_class():
                     self.target.comments.append(msg)
                 self._ctx = None
 
+            progress, step = getattr(self, "progress", None), 1 << 20
+            tick = step if progress is not None else len(data) + 1
             for mt in _SCAN.finditer(data):
+                if mt.start() >= tick:  # every megabyte
+                    tick += step
+                    progress.set(mt.start())
                 if mt[1] is not None:  # a run of XnYnD0n
                     lineno = self.lineno = self._fast_run(mt[1], lineno, statement)
                     continue
@@ -1518,6 +1527,36 @@ def _moire(c, tol) -> BaseGeometry:
 
 _TRANSFORMS = re.compile(r"%\s*L[MRS][^*%]*\*")
 _WARNING_AT = re.compile(r'^.*?:(\d+) "(?:[^"]*)": (.*)$', re.DOTALL)
+# gerbonara's warnings that mean geometry of the file is not in the layer: a statement it could
+# not read that holds a coordinate, a D code or a G code (a draw with a stray byte in it), and an
+# arc drawn as a straight line (D01 in circular mode without I/J). Skipping an unknown statement
+# without them (an unknown extended command, an attribute) is harmless and stays a warning.
+_UNREAD_GEOMETRY = re.compile(r'Unknown statement found: "[^"]*([XYIJD][+-]?\d|G\d)|Linear segment implied '
+                              r'during arc', re.DOTALL)
+
+
+def _unread_geometry(path: str, messages, lenient: bool, skipped: list[str]) -> list[str]:
+    """The warnings of ``messages`` (gerbonara's) that are not about geometry left out. Those
+    that are raise InputError at the first one's line, or, ``lenient``, go to ``skipped``, each
+    with its line."""
+    rest = []
+    for m in messages:
+        if not _UNREAD_GEOMETRY.search(m):
+            rest.append(m)
+            continue
+        hit = _WARNING_AT.match(m)
+        line, text = (int(hit[1]), hit[2]) if hit else (None, m)
+        stmt = re.search(r'Unknown statement found: ("[^"]*")', text)
+        if stmt:
+            what = f"unreadable statement {stmt[1]}: a draw, flash or move the layer would lose"
+            done = "skipped"
+        else:
+            what = "an arc (D01 in G02/G03 mode) without I/J offsets: its shape is unknown"
+            done = "drawn as a straight line"
+        if not lenient:
+            raise InputError(f"{what} (--lenient: {done}, with a warning)", path, line)
+        skipped.append((f"line {line}: " if line else "") + f"{what}; {done} (--lenient)")
+    return rest
 
 
 def _summarise_warnings(messages) -> list[str]:
@@ -1535,15 +1574,18 @@ def _summarise_warnings(messages) -> list[str]:
             for text, (line, n) in seen.items()]
 
 
-def _read_gerbonara(path: str, text: str, f: _Features, fast: bool = True) -> str:
+def _read_gerbonara(path: str, text: str, f: _Features, fast: bool = True, lenient: bool = False,
+                    progress=None) -> str:
     """Parse with gerbonara into ``f``; ``fast=False`` reads every statement with gerbonara's own
-    code (the fast path's reference)."""
+    code (the fast path's reference). Geometry gerbonara cannot read is an InputError unless
+    ``lenient`` (see ``_unread_geometry``). ``progress.set`` is told the characters parsed."""
     from gerbonara.rs274x import GerberFile
     from gerbonara.utils import Inch
 
     target = GerberFile()
     sink = _GerbonaraSink(f)
     parser = _gerbonara_parser_class()(target, sink, fast=fast)
+    parser.progress = progress
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -1557,8 +1599,8 @@ def _read_gerbonara(path: str, text: str, f: _Features, fast: bool = True) -> st
             m = re.match(r'.*?:\d+ "[^"]*": (.*)', msg, re.DOTALL)
             raise InputError(f"bad Gerber statement: {m[1] if m else msg}", path,
                              parser.lineno or None) from None
-    f.warnings.extend(_summarise_warnings(str(w.message) for w in caught
-                                          if "missing mandatory M02" not in str(w.message)))
+    messages = _unread_geometry(path, [str(w.message) for w in caught], lenient, f.skipped)
+    f.warnings.extend(_summarise_warnings(m for m in messages if "missing mandatory M02" not in m))
     if not parser.eof_found:
         raise _truncated(path, text)
     if _TRANSFORMS.search(text):
@@ -1786,13 +1828,14 @@ def _truncated(path: str, text: str) -> InputError:
 
 
 def _tell(progress, fraction: float, message: str) -> None:
-    """Report to a ``progress.Progress`` (its ``set``) or to a plain ``f(fraction, message)``."""
+    """Report a stage to a plain ``f(fraction, message)``; a ``progress.Progress`` (told the
+    characters parsed as the parse goes) gets a stage of its own for building the geometry."""
     if progress is None:
         return
-    if hasattr(progress, "set"):
-        progress.set(fraction)
-    else:
+    if not hasattr(progress, "set"):
         progress(fraction, message)
+    elif fraction == 0.5:
+        progress.stage(message[:22])
 
 
 def _read_text(path: str) -> str:
@@ -1808,14 +1851,16 @@ def _read_text(path: str) -> str:
 
 
 def read_gerber(path: str, backend: str = "gerbonara", chord_tol_mm: float = 0.002,
-                progress=None) -> Layer:
+                progress=None, lenient: bool = False) -> Layer:
     """Read a Gerber file into a Layer (mm): dark area (its primitives by polarity run; their
     union when first used), pad area, draw centrelines with widths.
 
     ``backend`` is "gerbonara" (default) or "pygerber". ``chord_tol_mm`` is the largest distance
     of a chord from its arc (arcs of draws and regions, GRBL's segment rule) and of a circle's
-    polygon from the circle. ``progress`` (a ``progress.Progress`` or ``f(fraction, message)``)
-    is told of the stages.
+    polygon from the circle. ``progress`` (a ``progress.Progress``, told the characters parsed,
+    with ``set``, or ``f(fraction, message)``, told of the stages). Geometry the parser cannot
+    read (a draw with a stray byte) is an InputError at its line unless ``lenient``: then it is
+    skipped, each statement listed in the warnings.
     Raises InputError (file, line) for missing, garbage, truncated or unparsable files.
     """
     path = str(path)
@@ -1831,8 +1876,11 @@ def read_gerber(path: str, backend: str = "gerbonara", chord_tol_mm: float = 0.0
         raise _truncated(path, text)
     _tell(progress, 0.0, f"parsing {Path(path).name} with {backend}")
     f = _Features(path, chord_tol_mm)
-    units = (_read_gerbonara if backend == "gerbonara" else _read_pygerber)(path, text, f)
-    _tell(progress, 0.5, "building geometry")
+    if backend == "gerbonara":
+        units = _read_gerbonara(path, text, f, lenient=lenient, progress=progress if hasattr(progress, "set") else None)
+    else:
+        units = _read_pygerber(path, text, f)
+    _tell(progress, 0.5, f"geometry {Path(path).name}")
     runs, pads, draws, unions, dark = _build(f)
     warns = list(dict.fromkeys(f.warnings))  # keep order, drop repeats
     if len(warns) > 20:
@@ -1842,6 +1890,7 @@ def read_gerber(path: str, backend: str = "gerbonara", chord_tol_mm: float = 0.0
                      "capped (chord error above tolerance)")
     if not len(draws) and pads.is_empty:  # no draws, so no strokes: the dark area is the pads'
         warns.append("empty layer: no dark area and no draws")
+    warns += f.skipped
     _tell(progress, 1.0, "done")
     return Layer(
         path=path, kind="gerber", role="other", units=units, dark=dark, pads=pads, draws=draws,
