@@ -19,26 +19,27 @@ _BOARD_SUFFIXES = {".gbr", ".gtl", ".gbl", ".gko", ".gm1", ".ger", ".art", ".pho
 _HEAD_BYTES = 65536
 
 
-def check_input_file(path: str) -> int:
-    """Raise InputError unless ``path`` is a regular file this process may read (a directory,
-    a FIFO, a socket or a device such as /dev/zero is refused before it is opened: reading one
-    blocks or never ends). Standard input (``-``) is not read. Returns the file's size."""
+def check_input_file(path: str, what: str = "board file") -> int:
+    """Raise InputError unless ``path`` is a regular file this process may read: a directory,
+    a FIFO, a socket or a device (/dev/zero) is refused before it is opened (reading one blocks
+    or never ends). Standard input (``-``) is not read. ``what`` names the file in messages.
+    Returns the file's size."""
     import stat
 
     if path == "-":
-        raise InputError("reading from standard input is not supported: name the file", path)
+        raise InputError(f"reading from standard input is not supported: name the {what}", path)
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise InputError("no such file", path) from None
+        raise InputError(f"no such {'file' if what == 'board file' else what}", path) from None
     except OSError as e:
         raise InputError(f"cannot read file: {e.strerror or e}", path) from None
     if stat.S_ISDIR(st.st_mode):
-        raise InputError("is a directory, not a board file", path)
+        raise InputError(f"is a directory, not a {what}", path)
     if not stat.S_ISREG(st.st_mode):
-        what = ("a named pipe (FIFO)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+        kind = ("a named pipe (FIFO)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
                 else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a file")
-        raise InputError(f"is {what}, not a regular file: pcbgantry reads board and G-code files", path)
+        raise InputError(f"is {kind}, not a regular file (a {what} is read from a file)", path)
     if not os.access(path, os.R_OK):
         raise InputError("cannot read file: permission denied", path)
     return st.st_size

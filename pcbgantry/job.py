@@ -186,6 +186,44 @@ def _placed(paths: list, pl: Placement) -> list:
             gc.enable()
 
 
+def _travel_locator(jobs: list[LayerJob]):
+    """For check_travel: the input file a move came from (by its rows in the job) and the line
+    to blame: the move's own source line, or, for a toolpath made from a layer's geometry (a
+    pad fill, a pour hatch, the board edge), the line of the layer's draw, hole or slot nearest
+    the point that leaves the travel (none when nothing of the layer lies within 2 mm of it
+    beyond its width)."""
+    from .moves import split_source
+
+    def locate(i: int, point_mm, source: str):
+        path, line = split_source(source)
+        for j in jobs:
+            if j.first_move <= i < j.first_move + j.n_moves:
+                if isinstance(j.source, Layer) and line is None:
+                    line = _nearest_line(j.source, j.placement, point_mm)
+                return j.source.path, line
+        return path, line
+
+    return locate
+
+
+def _nearest_line(layer: Layer, placement: Placement, point_mm) -> int | None:
+    """The source line of the layer's draw, slot or hole nearest ``point_mm`` (machine
+    coordinates; the layer is placed by ``placement``), if within 2 mm plus its size."""
+    x = point_mm[0] - placement.offset_mm[0]
+    p = np.array([-x if placement.mirror_x else x, point_mm[1] - placement.offset_mm[1]])
+    holes = np.repeat(layer.holes.xy[:, None, :], 2, axis=1)
+    seg = np.concatenate([layer.draws.segments, layer.slots.segments, holes])
+    if not len(seg):
+        return None
+    lines = np.concatenate([layer.draws.lines, layer.slots.lines, layer.holes.lines])
+    sizes = np.concatenate([layer.draws.widths, layer.slots.diameters, layer.holes.diameters])
+    a, ab = seg[:, 0], seg[:, 1] - seg[:, 0]
+    t = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
+    d = np.hypot(*(a + t[:, None] * ab - p).T)
+    k = int(np.argmin(d))
+    return int(lines[k]) if lines[k] > 0 and d[k] <= 2.0 + sizes[k] else None
+
+
 def _located(path: str, warning: str) -> str:
     """A reader's warning as the job lists it: beginning with the file (once)."""
     return warning if warning.startswith(f"{path}:") else f"{path}: {warning}"
@@ -270,7 +308,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
     moves, first_rows = join_parts(parts, machine)
     for j, mv, first in zip(jobs, parts, first_rows):
         j.first_move, j.n_moves = first, len(mv)
-    check_travel(moves, machine)
+    check_travel(moves, machine, locate=_travel_locator(jobs))
     moves = moves.on_grid()  # so moves.csv holds them exactly
     main = jobs[0].placement if jobs else compute_placement(bounds, machine, options.origin, options.offset, False)
     return jobs, moves, main, warnings

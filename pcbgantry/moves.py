@@ -463,8 +463,10 @@ def _column_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mn, mx
 
 
-def check_travel(moves: Moves, machine: Machine) -> None:
-    """Raise InputError naming the first move that leaves the machine's travel, and its source."""
+def check_travel(moves: Moves, machine: Machine, locate=None) -> None:
+    """Raise InputError naming the first move that leaves the machine's travel, and its source:
+    the file and line of its source (``split_source``), or ``locate(i, point_mm, source)``'s
+    (path, line) when given (the caller knows which input file a move came from)."""
     if not len(moves):
         return
     lo = np.array([a.travel_mm[0] for a in machine.axes])
@@ -491,7 +493,7 @@ def check_travel(moves: Moves, machine: Machine) -> None:
     p = moves.end[i] if ((moves.end[i] < lo - eps) | (moves.end[i] > hi + eps)).any() else moves.start[i]
     axis = int(np.argmax((p < lo - eps) | (p > hi + eps) | ~np.isfinite(p)))
     a = machine.axes[axis]
-    path, line = split_source(moves.source_of(i))
+    path, line = (locate or (lambda i, p, src: split_source(src)))(i, p, moves.source_of(i))
     raise InputError(
         f"move {i} ({KIND_NAMES[moves.kind[i]]}) reaches {a.name} = {p[axis]:.4g} mm, outside the machine's "
         f"travel {a.name} [{a.travel_mm[0]:g}, {a.travel_mm[1]:g}] mm ({int(bad.sum())} moves outside in all; "

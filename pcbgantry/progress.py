@@ -13,8 +13,10 @@ import time
 
 
 class Progress:
-    def __init__(self, enabled: bool = True, stream=None, force: bool = False):
+    def __init__(self, enabled: bool = True, stream=None, force: bool = False, interval: float = 0.1):
+        """``interval``: the least time between two redraws (s)."""
         self.stream = stream or sys.stderr
+        self.interval = interval
         self.enabled = enabled and (force or getattr(self.stream, "isatty", lambda: False)())
         self._label = ""
         self._total = 0.0
@@ -53,7 +55,7 @@ class Progress:
         if not self.enabled or not self._label:
             return
         now = time.monotonic()
-        if not force and now - self._last < 0.1:
+        if not force and now - self._last < self.interval:
             return
         self._last = now
         el = now - self._t0
