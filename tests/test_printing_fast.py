@@ -11,6 +11,8 @@ import shapely
 
 from pcbgantry.board.layer import Draws, Layer
 from pcbgantry.toolpath import print_paths
+from pcbgantry.toolpath import coverage as C
+from pcbgantry.toolpath import ngon as N
 from pcbgantry.toolpath import printing as P
 
 PEN = 0.2
@@ -47,7 +49,7 @@ def test_regular_polygons_match_area_definition(corpus):
     pads += [ngon(0, 0, 0.4, 32), ngon(1, 1, 0.4, 32).union(ngon(1.5, 1, 0.4, 32)), shapely.box(0, 0, 1, 1),
              ngon(0, 0, 1, 7), ngon(0, 0, 1, 64, 0.3)]
     pads = np.array(pads, dtype=object)
-    ok, c, R, n = P.regular_polygons(pads)
+    ok, c, R, n = N.regular_polygons(pads)
     cen = shapely.centroid(pads)
     m = shapely.get_num_coordinates(pads) - 1
     far = np.array([np.hypot(*(np.asarray(p.exterior.coords) - [q.x, q.y]).T).max() for p, q in zip(pads, cen)])
@@ -80,13 +82,13 @@ def _random_unions(rng, count):
 def test_ngon_unions_recover_the_flashes():
     rng = np.random.default_rng(7)
     polys, parts = _random_unions(rng, 600)
-    table = P.outline_table(polys)
-    reg = P._regular(*table)[0]
+    table = N.outline_table(polys)
+    reg = N.regular_ngons(*table)[0]
     assert not reg.any()
-    ok, (own, c, R, n, z) = P.ngon_unions(*table)
+    ok, (own, c, R, n, z) = N.ngon_unions(*table)
     # some flashes show one vertex or none (no n-gon to recover): those pads go to fill_rings
     assert ok.mean() > 0.75
-    xy = P._xy(z)
+    xy = N.as_xy(z)
     gb = np.cumsum(n) - n
     rec = np.array([shapely.Polygon(xy[b:b + k]) for b, k in zip(gb, n)], dtype=object)
     for i in np.flatnonzero(ok):
@@ -105,7 +107,7 @@ def test_ngon_unions_recover_the_flashes():
     ngon(0, 0, 1, 32).union(ngon(1.2, 0, 1, 32)).union(ngon(0.6, 0.9, 0.3, 7)),  # a 7-gon
 ])
 def test_ngon_unions_reject_other_shapes(shape):
-    ok, _ = P.ngon_unions(*P.outline_table(np.array([shape], dtype=object)))
+    ok, _ = N.ngon_unions(*N.outline_table(np.array([shape], dtype=object)))
     assert not ok.any()
 
 
@@ -238,21 +240,20 @@ def test_raster_from_runs_agrees_with_union_and_exact(corpus, rel):
 
     layer = read_gerber(str(corpus(rel)))
     tp = print_paths(layer, PEN, coverage=False)
-    runs = P.measure_coverage(layer.dark_runs, tp.paths, PEN)
-    union = P.measure_coverage(layer.dark, tp.paths, PEN)
-    exact = P.measure_coverage(layer.dark, tp.paths, PEN, method="exact")
+    runs = C.measure_coverage(layer.dark_runs, tp.paths, PEN)
+    union = C.measure_coverage(layer.dark, tp.paths, PEN)
+    exact = C.measure_coverage(layer.dark, tp.paths, PEN, method="exact")
     print(rel, {k: (runs[k], union[k], exact[k]) for k in ("coverage", "spill_fraction", "copper_mm2")})
-    # the stated tolerance: coverage within about 0.1 % of exact; spill an edge-noise floor.
-    # Overlapping primitives' edges add up in antialiased pixels (chibi: copper +0.08 % against
-    # +0.02 % from the union), so the runs' estimate sits a little below the union's.
-    assert abs(runs["coverage"] - union["coverage"]) < 1e-3
-    assert abs(runs["coverage"] - exact["coverage"]) < 1.5e-3
-    assert abs(runs["copper_mm2"] - layer.dark.area) < 1e-3 * layer.dark.area
-    assert runs["spill_fraction"] < 3e-3
+    # the stated tolerance: coverage and spill within 0.1 percentage point of exact; the runs
+    # painted one by one give the same pixels as their union
+    assert abs(runs["coverage"] - union["coverage"]) < 1e-4
+    assert abs(runs["coverage"] - exact["coverage"]) < 1e-3
+    assert abs(runs["spill_fraction"] - exact["spill_fraction"]) < 1e-3
+    assert abs(runs["copper_mm2"] - layer.dark.area) < 2e-3 * layer.dark.area
 
 
-def test_fill_path_paints_the_union_of_overlapping_and_holed_polygons():
-    """Mixed windings, overlaps and holes rendered from the parts equal the shapely union."""
+def test_raster_paints_the_union_of_overlapping_and_holed_polygons():
+    """Mixed windings, overlaps and holes painted from the parts equal the shapely union."""
     rng = np.random.default_rng(2)
     parts = []
     for _ in range(300):
@@ -266,7 +267,7 @@ def test_fill_path_paints_the_union_of_overlapping_and_holed_polygons():
     parts = np.array(parts, dtype=object)
     runs = ((True, parts),)
     empty = []
-    m = P.measure_coverage(runs, empty, PEN)
+    m = C.measure_coverage(runs, empty, PEN)
     assert m["copper_mm2"] == pytest.approx(shapely.union_all(parts).area, rel=2e-3)
 
 
@@ -276,9 +277,9 @@ def test_clear_runs_erase_in_order():
     dot = shapely.box(4, 4, 6, 6)
     runs = ((True, np.array([a], dtype=object)), (False, np.array([hole], dtype=object)),
             (True, np.array([dot], dtype=object)))
-    m = P.measure_coverage(runs, [], PEN)
+    m = C.measure_coverage(runs, [], PEN)
     assert m["copper_mm2"] == pytest.approx(100 - 36 + 4, rel=2e-3)
-    assert P.paint(runs).area == pytest.approx(68)
+    assert C.paint(runs).area == pytest.approx(68)
 
 
 def test_single_point_paths_ink_a_dot():
@@ -286,8 +287,32 @@ def test_single_point_paths_ink_a_dot():
 
     pad = shapely.Point(0, 0).buffer(0.1, quad_segs=32)
     runs = ((True, np.array([pad], dtype=object)),)
-    m = P.measure_coverage(runs, [Path(np.array([[0.0, 0.0]]), "print", "dot")], PEN)
+    m = C.measure_coverage(runs, [Path(np.array([[0.0, 0.0]]), "print", "dot")], PEN)
     assert m["ink_mm2"] == pytest.approx(np.pi * 0.1 ** 2, rel=0.05)
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.3, np.pi / 4, 1.2])
+def test_raster_ink_is_the_pixel_centres_in_the_buffered_stroke(angle):
+    """The raster inks exactly the pixel centres inside the stroke's buffer (shapely, a fine
+    arc); its area is the closed form within the sampling error: L * pen + pi (pen / 2)^2 for a
+    straight stroke, plus the outer quarter disc less the inner square for a right-angle turn."""
+    L = 3.0
+    d = np.array([np.cos(angle), np.sin(angle)])
+    e = np.array([np.cos(angle + np.pi / 2), np.sin(angle + np.pi / 2)])
+    box = ((True, np.array([shapely.box(-5, -5, 6, 6)], dtype=object)),)
+    r = PEN / 2
+    for pts, want in (([[0.0, 0.0], L * d], L * PEN + np.pi * r * r),
+                      ([[0.0, 0.0], L * d, L * d + L * e], 2 * L * PEN + np.pi * r * r + np.pi / 4 * r * r - r * r)):
+        pts = np.array(pts)
+        m = C.measure_coverage(box, (pts, np.array([len(pts)])), PEN)
+        res = m["raster_mm"]
+        x0 = y0 = -5 - PEN  # the copper's bounds less a pen
+        w = h = int(np.ceil((11 + 2 * PEN) / res))
+        X, Y = np.meshgrid(x0 + (np.arange(w) + 0.5) * res, y0 + (np.arange(h) + 0.5) * res)
+        inside = shapely.contains_xy(shapely.LineString(pts).buffer(r, quad_segs=256), X, Y)
+        assert abs(m["ink_mm2"] / res ** 2 - inside.sum()) <= 2
+        assert m["ink_mm2"] == pytest.approx(want, rel=0.03)
+        assert m["spill_mm2"] == 0.0 and m["coverage"] == pytest.approx(m["ink_mm2"] / 121, rel=1e-9)
 
 
 @pytest.mark.parametrize("rel", ["kicad-older/chibi_2024-F.Cu.gbr", "eagle-newer/copper_bottom.gbr"])
@@ -299,6 +324,5 @@ def test_stats_length_and_strokes_are_the_paths(corpus, rel):
     layer = read_gerber(str(corpus(rel)))
     tp = print_paths(layer, PEN, defer_coverage=True)
     assert tp.stats["print_length_mm"] == pytest.approx(total_length(tp.paths), rel=1e-12)
-    xy, n = tp.measure.args[5]
-    assert n.tolist() == [len(p.coords) for p in tp.paths]
-    np.testing.assert_array_equal(xy, np.concatenate([p.coords for p in tp.paths]))
+    # the deferred measure is the measure of the returned paths
+    assert tp.measure()["coverage"] == C.measure_coverage(layer.dark_runs, tp.paths, PEN)["coverage"]

@@ -65,7 +65,7 @@ def bench(layer: Layer, pen: float, tool: float) -> dict:
     out.update({k: tp.stats[k] for k in ("n_paths", "print_length_mm", "n_narrow_skipped")})
     _, w, c = timed(print_paths, layer, pen)
     out["print_with_raster_coverage_s"] = (round(w, 3), round(c, 3))
-    from pcbgantry.toolpath.printing import measure_coverage
+    from pcbgantry.toolpath.coverage import measure_coverage
 
     cov, w, c = timed(measure_coverage, layer.dark_runs, tp.paths, pen)
     out["coverage_raster"] = {k: cov[k] for k in ("coverage", "spill_fraction", "spill_mm2", "copper_mm2")}

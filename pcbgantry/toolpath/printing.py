@@ -10,8 +10,9 @@ Closed forms in numpy stand in for GEOS where the geometry allows (GEOS costs so
 buffer of a pad): round pads (regular n-gons: scaled copies), pads that are unions of round
 flashes (each flash filled as a round pad, the overlaps twice), and trace loops whose buffer
 outline is the offset sides joined by arcs (short chains without sharp turns or near passes).
-The rest goes through GEOS buffers as before. The coverage estimate paints the reader's polarity
-runs (``Layer.dark_runs``), so the copper's union is never made for it.
+The rest goes through GEOS buffers as before. Coverage and spill are measured in ``coverage``
+(its estimate paints the reader's polarity runs, ``Layer.dark_runs``: the copper's union is
+never made for it).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import time
 import numpy as np
 import shapely
 
+from .coverage import dark_runs, measure_print
+from .ngon import as_complex, cnorm, ngon_levels, ngon_unions, outline_table, regular_ngons, round_paths, sub_table
 from .paths import Path, Toolpaths, as_lines, paths_from_lines, source_name, total_length
 
 QUAD_SEGS = 8  # arc flattening of offsets: 8 per quarter circle, as shapely's default
@@ -136,7 +139,7 @@ def _seg_dist(a, b, c, d):
         e = s1 - s0
         ee = (e * np.conj(e)).real
         t = np.where(ee > 0, ((p - s0) * np.conj(e)).real / np.where(ee > 0, ee, 1.0), 0.0).clip(0.0, 1.0)
-        return _norm(p - s0 - t * e)
+        return cnorm(p - s0 - t * e)
 
     def side(p, s0, s1):
         return ((p - s0) * np.conj(s1 - s0)).imag
@@ -167,7 +170,7 @@ def trace_loops(lines: np.ndarray, dist: np.ndarray, tol: float):
         return empty
     xy, idx = shapely.get_coordinates(lines, return_index=True)
     cnt = np.bincount(idx, minlength=k)
-    z = _cplx(xy)
+    z = as_complex(xy)
     vb = np.cumsum(cnt) - cnt
     s = cnt - 1  # segments per line
     ok = (s >= 1) & (s <= LOOP_MAX_SEGMENTS)
@@ -177,7 +180,7 @@ def trace_loops(lines: np.ndarray, dist: np.ndarray, tol: float):
     si = np.flatnonzero(seg)
     so = idx[si]
     e = z[si + 1] - z[si]
-    L = _norm(e)
+    L = cnorm(e)
     dd = dist[so]
     # a segment with a neighbour must be longer than 2 dist; a lone one only not empty
     bad = ~(L > 0) | ((s[so] >= 2) & ~(L > 2 * dd * (1 + 1e-9)))
@@ -234,7 +237,7 @@ def trace_loops(lines: np.ndarray, dist: np.ndarray, tol: float):
         na, nb = 1j * t[jin], 1j * t[jin + 1]
         dv = dist[so[jin]]
         bis = na + nb
-        bis = bis / _norm(bis)
+        bis = bis / cnorm(bis)
         mr = dv / np.cos(ph / 2)
         left = ph > 0
         # right side (the outside of a left turn): an arc from -na to -nb, else the mitre point
@@ -322,315 +325,6 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detai
 # Inner rings of a fill may cut their arcs coarser than the outer one: the pen's edge moves inwards
 # by at most this much, well inside the overlap with the ring outside it (pen - step).
 INNER_TOL_FRACTION = 0.25  # of the overlap between neighbouring passes
-
-
-TAU = 2.0 * np.pi
-
-# Points are handled as complex numbers (x + iy) in the closed forms below: a (n, 2) float array
-# viewed as complex gathers and scatters rows several times faster than fancy-indexing rows, and
-# a rotation is one multiplication. np.hypot and np.abs(complex) are slow here: _norm is sqrt.
-
-
-def _cplx(xy: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(xy, dtype=float).view(np.complex128).reshape(-1)
-
-
-def _xy(z: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(z, dtype=np.complex128).view(float).reshape(-1, 2)
-
-
-def _norm(z: np.ndarray) -> np.ndarray:
-    return np.sqrt(z.real * z.real + z.imag * z.imag)
-
-
-def outline_table(polys: np.ndarray):
-    """Distinct exterior vertices of the hole-free polygons (closing vertex dropped, file order):
-    (complex vertices, owner, start, count) with count 0 for polygons with holes."""
-    k = len(polys)
-    simple = np.flatnonzero(shapely.get_num_interior_rings(polys) == 0)
-    xy, idx = shapely.get_coordinates(polys[simple], return_index=True)
-    cnt = np.bincount(idx, minlength=len(simple))
-    keep = np.ones(len(xy), dtype=bool)
-    keep[(np.cumsum(cnt) - 1)[cnt > 0]] = False
-    m = np.zeros(k, dtype=np.int64)
-    m[simple] = np.maximum(cnt - 1, 0)
-    return _cplx(xy)[keep], np.repeat(np.arange(k), m), np.cumsum(m) - m, m
-
-
-def _group_reduce(ufunc, x: np.ndarray, beg: np.ndarray, m: np.ndarray, empty=0.0) -> np.ndarray:
-    """ufunc.reduceat over groups (start, count), ``empty`` for groups of none."""
-    out = np.full(len(m), empty, dtype=x.dtype if x.dtype.kind == "c" else float)
-    has = m > 0
-    if has.any():
-        out[has] = ufunc.reduceat(x, beg[has])
-    return out
-
-
-def _neighbours(beg: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the next and the previous vertex of every vertex, cyclically within its outline."""
-    n = int(m.sum())
-    nx, pv = np.arange(1, n + 1), np.arange(-1, n - 1)
-    has = m > 0
-    nx[(beg + m - 1)[has]] = beg[has]
-    pv[beg[has]] = (beg + m - 1)[has]
-    return nx, pv
-
-
-def _pairs(owner: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
-    """All ordered pairs (i, j), i != j, of items with one owner."""
-    cnt = np.bincount(owner, minlength=n_groups)
-    order = np.argsort(owner, kind="stable")
-    first = np.cumsum(cnt) - cnt
-    rep = cnt[owner]
-    i = np.repeat(np.arange(len(owner)), rep)
-    j = order[first[owner][i] + np.arange(len(i)) - np.repeat(np.cumsum(rep) - rep, rep)]
-    keep = i != j
-    return i[keep], j[keep]
-
-
-def _roots(n: np.ndarray, half: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """exp(i (k + 0.5 if half) 2 pi / n), k < n, for each distinct n: (table, offset of each
-    item's n in it)."""
-    un, inv = np.unique(n, return_inverse=True)
-    off = np.cumsum(un) - un
-    k = np.arange(int(un.sum())) - np.repeat(off, un)
-    a = (k + (0.5 if half else 0.0)) * TAU / np.repeat(un, un)
-    return np.cos(a) + 1j * np.sin(a), off[inv]
-
-
-def _regular(z, owner, beg, m, rtol: float = 1e-6):
-    """Regular n-gons (n >= 8) of an outline table: (ok, centre, circumradius): all vertices at
-    one distance from their mean and all edges of one length, within ``rtol``."""
-    nx, _ = _neighbours(beg, m)
-    mm = np.maximum(m, 1)
-    c = _group_reduce(np.add, z, beg, m) / mm
-    r = _norm(z - c[owner])
-    rmean = _group_reduce(np.add, r, beg, m) / mm
-    dev = _group_reduce(np.maximum, np.abs(r - rmean[owner]), beg, m)
-    e = _norm(z[nx] - z)
-    emean = _group_reduce(np.add, e, beg, m) / mm
-    edev = _group_reduce(np.maximum, np.abs(e - emean[owner]), beg, m)
-    tol = rtol * np.maximum(rmean, 1e-3)
-    return (m >= 8) & (dev <= tol) & (edev <= tol), c, rmean
-
-
-def ngon_unions(z, owner, beg, m, rtol: float = 1e-6, nmin: int = 8, nmax: int = 1024):
-    """Which hole-free polygons (an outline table) are unions of regular n-gons (``nmin`` <= n <=
-    ``nmax``: overlapping round flashes), recovered from their outlines. Vectorised.
-
-    A union of convex polygons has their vertices as its convex vertices and their crossings as
-    its reflex ones, so: the outline must be runs of two or more convex vertices that turn by
-    2 pi / n (n an integer) and lie on one circle (the run's n-gon, from its first edge), joined
-    by single reflex vertices each on an edge of the n-gon either side, and of every n-gon the
-    vertices on the outline must lie in no other n-gon of the polygon, the others in one: then
-    the outline is that of the n-gons' union, so (no holes) the union is the polygon.
-
-    Returns (ok per polygon, n-gons as (owner, centre, circumradius, n, vertices: n per n-gon,
-    counter-clockwise), all complex).
-    """
-    P = len(m)
-    ok = np.zeros(P, dtype=bool)
-    none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=complex), np.zeros(0), np.zeros(0, dtype=np.int64),
-            np.zeros(0, dtype=complex))
-    if len(z) == 0:
-        return ok, none
-    nx, pv = _neighbours(beg, m)
-    # counter-clockwise order (shoelace), so that convex vertices turn left
-    area2 = _group_reduce(np.add, (np.conj(z) * z[nx]).imag, beg, m)
-    cw = area2[owner] < 0
-    if cw.any():
-        j = np.arange(len(z))
-        z = z[np.where(cw, 2 * beg[owner] + m[owner] - 1 - j, j)]
-    e1 = z[nx] - z
-    e0 = e1[pv]
-    l1 = _norm(e1)
-    turn = np.angle(np.conj(e0) * e1)
-    fits = turn > TAU / (nmax + 0.5)
-    nn = np.zeros(len(z), dtype=np.int64)
-    nn[fits] = np.rint(TAU / turn[fits])
-    # a convex vertex of a union of convex polygons is a vertex of one of them, and the edge
-    # to the next convex vertex is that polygon's whole edge: runs of n-gon vertices
-    arc = fits & (nn >= nmin) & (np.abs(turn * nn - TAU) <= rtol)
-    link = arc & arc[nx] & (nn == nn[nx])
-    start = arc & ~link[pv]
-    end = arc & ~link
-    ss, se = np.flatnonzero(start), np.flatnonzero(end)
-    if len(ss) == 0:
-        return ok, none
-    ro = owner[ss]
-    rc = np.bincount(ro, minlength=P)
-    rb = np.cumsum(rc) - rc
-    # a run may wrap round the outline's first vertex: then it ends at the polygon's first end
-    wrap = (se[rb[ro]] < ss[rb[ro]]).astype(np.int64)
-    i = np.arange(len(ss)) - rb[ro]
-    run_end = se[rb[ro] + (i + wrap) % rc[ro]]
-    L = (run_end - ss) % m[ro] + 1  # vertices in the run
-    rn = nn[ss]
-    ok = (rc > 0) & (m >= 3)
-    bad = np.zeros(P, dtype=bool)
-    bad[ro[(L < 2) | (L > rn)]] = True  # one vertex does not fix an n-gon
-    lo = ss
-    sid = np.repeat(np.arange(len(ss)), L)
-    t = np.arange(len(sid)) - np.repeat(np.cumsum(L) - L, L)
-    b0 = beg[ro][sid]
-    pos = b0 + (lo[sid] - b0 + t) % m[ro][sid]
-    cover = np.bincount(pos, minlength=len(z))
-    # every other outline vertex a reflex one between two runs
-    inpoly = ok[owner]
-    gap = (cover == 0) & inpoly
-    bad[owner[(cover > 1) & inpoly]] = True
-    bad[owner[gap & ((turn >= 0) | (cover[pv] != 1) | (cover[nx] != 1))]] = True
-    # each run's n-gon from its first edge (a whole edge): centre an apothem inside its middle
-    rR = l1[ss] / (2 * np.sin(np.pi / np.maximum(rn, 3)))
-    u = e1[ss] / l1[ss]
-    rcen = z[ss] + e1[ss] / 2 + 1j * u * rR * np.cos(np.pi / np.maximum(rn, 3))
-    cs = (z[lo] - rcen) / rR
-    rtl = rtol * np.maximum(rR, 1e-3)
-    # all of a run's vertices on its n-gon's circle
-    off = np.abs(_norm(z[pos] - rcen[sid]) - rR[sid]) > rtl[sid]
-    bad[ro[sid[off]]] = True
-    # runs of one n-gon seen in several arcs: same n, centre and radius, vertices aligned
-    a, b = _pairs(ro, P)
-    same = (rn[a] == rn[b]) & (_norm(rcen[a] - rcen[b]) <= rtl[a]) & (np.abs(rR[a] - rR[b]) <= rtl[a])
-    a, b = a[same], b[same]
-    k = np.angle(cs[b] * np.conj(cs[a])) * rn[a] / TAU
-    al = np.abs(k - np.rint(k)) * TAU / rn[a] * rR[a] <= rtl[a]
-    parent = np.arange(len(ss))
-    np.minimum.at(parent, a[al], b[al])
-    root = parent == np.arange(len(ss))
-    gid = (np.cumsum(root) - 1)[parent]
-    ng = np.flatnonzero(root)
-    # each run's vertex 0 in the numbering of its n-gon (from the root run's span start)
-    dp = np.rint(np.angle(cs * np.conj(cs[parent])) * rn / TAU).astype(np.int64) % rn
-    G = len(ng)
-    g_own, g_c, g_R, g_n, g_cs = ro[ng], rcen[ng], rR[ng], rn[ng], cs[ng]
-    gbeg = np.cumsum(g_n) - g_n
-    gi = np.repeat(np.arange(G), g_n)
-    tab, toff = _roots(g_n)
-    gk = np.arange(len(gi)) - gbeg[gi]
-    gv = g_c[gi] + tab[toff[gi] + gk] * (g_cs * g_R)[gi]
-    kv = (t + dp[sid]) % rn[sid]
-    vis = np.zeros(len(gv), dtype=bool)
-    vis[gbeg[gid[sid]] + kv] = True
-    # each vertex of n-gon g against every other n-gon h of its polygon: inside h?
-    pg, ph = _pairs(g_own, P)
-    inside = np.zeros(len(gv), dtype=bool)
-    strictly = np.zeros(len(gv), dtype=bool)
-    if len(pg):
-        cnt = g_n[pg]
-        rep = np.repeat(np.arange(len(pg)), cnt)
-        vi = gbeg[pg][rep] + np.arange(len(rep)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        h = ph[rep]
-        q = (gv[vi] - g_c[h]) * np.conj(g_cs[h])  # in h's frame: its vertex 0 on the +x axis
-        s = np.floor(np.angle(q) * g_n[h] / TAU).astype(np.int64) % g_n[h]
-        htab, hoff = _roots(g_n, half=True)
-        proj = (q * np.conj(htab[hoff[h] + s])).real  # along the normal of the edge q faces
-        apo = (g_R * np.cos(np.pi / g_n))[h]
-        htol = rtol * np.maximum(g_R, 1e-3)[h]
-        inside = np.bincount(vi, weights=proj <= apo + htol, minlength=len(gv)) > 0
-        strictly = np.bincount(vi, weights=proj < apo - htol, minlength=len(gv)) > 0
-    wrong = (vis & strictly) | (~vis & ~inside)
-    bad[g_own[gi[wrong]]] = True
-    # the reflex vertex between two spans lies on the edge leaving the span before it and on
-    # the edge entering the span after it
-    gp = np.flatnonzero(gap & ~bad[owner])
-    if len(gp):
-        sp = np.zeros(len(z), dtype=np.int64)
-        sp[pos] = sid
-        kk = np.zeros(len(z), dtype=np.int64)
-        kk[pos] = kv
-        for nb, dk in ((pv[gp], 1), (nx[gp], -1)):
-            g = gid[sp[nb]]
-            p0 = gv[gbeg[g] + kk[nb]]
-            ed = gv[gbeg[g] + (kk[nb] + dk) % g_n[g]] - p0
-            w = (z[gp] - p0) * np.conj(ed)
-            el2 = (ed * np.conj(ed)).real
-            off = np.abs(w.imag) / np.sqrt(el2) > rtol * np.maximum(g_R[g], 1e-3)
-            bad[owner[gp[off | (w.real <= 0) | (w.real >= el2)]]] = True
-    ok &= ~bad
-    keep = ok[g_own]
-    return ok, (g_own[keep], g_c[keep], g_R[keep], g_n[keep], gv[np.repeat(keep, g_n)])
-
-
-def regular_polygons(polys: np.ndarray, rtol: float = 1e-6):
-    """Which polygons are regular n-gons without holes (n >= 8: flattened round pads), with their
-    centre (k, 2), circumradius and n. Vectorised over all polygons."""
-    z, owner, beg, m = outline_table(polys)
-    ok, c, R = _regular(z, owner, beg, m, rtol)
-    return ok, _xy(c), R, m
-
-
-def _sub_table(z, beg, m, sel):
-    """The outline table of polygons ``sel`` only."""
-    ms = m[sel]
-    bs = np.cumsum(ms) - ms
-    o = np.repeat(np.arange(len(sel)), ms)
-    return z[beg[sel][o] + np.arange(len(o)) - bs[o]], o, bs, ms
-
-
-def _ngon_levels(R, n, pen: float, step: float):
-    """Apothem and number of rings (0 when the pen does not fit) of regular n-gons."""
-    a = R * np.cos(np.pi / np.maximum(n, 3))
-    room = a - pen / 2
-    nlev = np.where(room > 1e-9, np.floor((room - 1e-9) / np.maximum(step, 1e-12)).astype(np.int64) + 1, 0)
-    return a, nlev
-
-
-def _round_paths(z, vbeg, c, R, n, pen: float, step: float, outer_tol: float, inner_tol: float):
-    """The closed-form fill of regular n-gons (complex vertices z[vbeg[i]:vbeg[i] + n[i]], centre
-    c, each needing at least one ring): per n-gon its rings, outermost first, each entered at the
-    n-gon's vertex 0 (a radial step in from the ring outside it), then its centre. Returns
-    (coordinates (rows, 2), path starts), path i being rows starts[i]:starts[i + 1]."""
-    if len(n) == 0:
-        return np.zeros((0, 2)), np.zeros(1, dtype=np.int64)
-    a, nl = _ngon_levels(R, n, pen, step)
-    # rings: n-gon p, level k = 0..nl-1, at apothem a - pen/2 - k step; then the centre
-    rp = np.repeat(np.arange(len(n)), nl)
-    rk = np.arange(len(rp)) - np.repeat(np.cumsum(nl) - nl, nl)
-    scale = (a[rp] - pen / 2 - rk * step) / a[rp]
-    rho = R[rp] * scale  # ring circumradius
-    nsr = n[rp]
-    tol = np.where(rk == 0, outer_tol, inner_tol)
-    # keep every m-th vertex where that moves the ring by at most tol (largest fitting divisor)
-    m = np.ones(len(rp), dtype=np.int64)
-    for cand in (2, 3, 4, 6, 8, 12, 16):
-        fits = (nsr % cand == 0) & (nsr >= 6 * cand) & (rho * (1 - np.cos(np.pi * cand / nsr)) <= tol)
-        m[fits] = cand
-    nv = nsr // m + 1  # with the closing vertex
-    per = np.bincount(rp, weights=nv, minlength=len(n)).astype(np.int64) + 1  # rows per path
-    starts = np.r_[0, np.cumsum(per)]
-    rows = np.empty((int(starts[-1]), 2))  # owned here: paths slice it (slices of views cost more)
-    out = rows.view(np.complex128).reshape(-1)
-    ring_first = np.cumsum(nv) - nv  # of each ring, counting ring rows only
-    rstart = starts[rp] + ring_first - ring_first[(np.cumsum(nl) - nl)[rp]]
-    rr = np.repeat(np.arange(len(rp)), nv)
-    j = np.arange(len(rr)) - ring_first[rr]
-    p = rp[rr]
-    cp = c[p]
-    out[rstart[rr] + j] = cp + (z[vbeg[p] + (j * m[rr]) % nsr[rr]] - cp) * scale[rr]
-    out[starts[1:] - 1] = c
-    return rows, starts
-
-
-def round_fills(polys: np.ndarray, pen: float, step: float, max_rings: int, outer_tol: float,
-                inner_tol: float):
-    """fill_rings for regular n-gon pads, in closed form and already chained into one path each.
-
-    A regular n-gon eroded by d is the same n-gon with its apothem less d, so every ring is the
-    pad's outline scaled about its centre. A pad's path is its outer ring, a radial step in to the
-    next ring and so on, ending at the centre (which covers what the last ring leaves: less than
-    the pen's radius). The pad is convex, so every step stays where the pen's centre may go.
-    Inner rings keep every m-th vertex while that moves the pen by at most ``inner_tol``.
-    Returns (coordinates per pad path, which pads are handled here: those that need fewer than
-    ``max_rings`` rings; the others keep their hatched core and go through fill_rings).
-    """
-    z, owner, beg, m = outline_table(polys)
-    ok, c, R = _regular(z, owner, beg, m)
-    _, nlev = _ngon_levels(R, m, pen, step)
-    sel = np.flatnonzero(ok & (nlev > 0) & (nlev < max_rings))
-    out, starts = _round_paths(z, beg[sel], c[sel], R[sel], m[sel], pen, step, outer_tol, inner_tol)
-    s = starts.tolist()
-    return [out[b:e] for b, e in zip(s[:-1], s[1:])], sel
 
 
 def _rows_length(rows: np.ndarray, starts: np.ndarray) -> float:
@@ -846,25 +540,25 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     n_pads = len(pads)
     inner_tol = max(SIMPLIFY_MM, INNER_TOL_FRACTION * (pen - step))
     z, owner, beg, m = outline_table(pads)
-    reg, c, R = _regular(z, owner, beg, m)
-    _, nlev = _ngon_levels(R, m, pen, step)
+    reg, c, R = regular_ngons(z, owner, beg, m)
+    _, nlev = ngon_levels(R, m, pen, step)
     fast = np.flatnonzero(reg & (nlev > 0) & (nlev < max_rings))
-    rows, starts = _round_paths(z, beg[fast], c[fast], R[fast], m[fast], pen, step, SIMPLIFY_MM, inner_tol)
+    rows, starts = round_paths(z, beg[fast], c[fast], R[fast], m[fast], pen, step, SIMPLIFY_MM, inner_tol)
     paths += _row_paths(rows, starts, f"{name} pad fill")
     ink.add_rows(rows, starts)
     # unions of round flashes: every flash filled as a round pad (the overlaps twice), where every
     # flash fits the pen and needs fewer than max_rings rings
     cand = np.flatnonzero(~reg & (m >= 3))
     ok = np.zeros(n_pads, dtype=bool)
-    ok_c, (g_own, g_c, g_R, g_n, g_z) = ngon_unions(*_sub_table(z, beg, m, cand))
+    ok_c, (g_own, g_c, g_R, g_n, g_z) = ngon_unions(*sub_table(z, beg, m, cand))
     ok[cand] = ok_c
     g_own = cand[g_own]
-    _, g_lev = _ngon_levels(g_R, g_n, pen, step)
+    _, g_lev = ngon_levels(g_R, g_n, pen, step)
     unfit = np.bincount(g_own, weights=(g_lev == 0) | (g_lev >= max_rings), minlength=n_pads) > 0
     ok &= ~unfit
     use = ok[g_own]
     g_beg = (np.cumsum(g_n) - g_n)[use]
-    rows, starts = _round_paths(g_z, g_beg, g_c[use], g_R[use], g_n[use], pen, step, SIMPLIFY_MM, inner_tol)
+    rows, starts = round_paths(g_z, g_beg, g_c[use], g_R[use], g_n[use], pen, step, SIMPLIFY_MM, inner_tol)
     paths += _row_paths(rows, starts, f"{name} pad fill")
     ink.add_rows(rows, starts)
     fast = np.r_[fast, np.flatnonzero(ok)]
@@ -925,7 +619,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     measure = None
     if coverage:
         copper = layer.dark if coverage == "exact" else dark_runs(layer)
-        measure = functools.partial(_measure_print, d, narrow, pads[narrow_pads], layer.pads, copper, ink.flat(),
+        measure = functools.partial(measure_print, d, narrow, pads[narrow_pads], layer.pads, copper, ink.flat(),
                                     pen, coverage)
 
     timing["total_s"] = time.perf_counter() - t0
@@ -934,280 +628,3 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
         timing["total_s"] = time.perf_counter() - t0
     stats["timing"] = {k: round(v, 4) for k, v in timing.items()}
     return Toolpaths(paths, stats, measure if defer_coverage else None)
-
-
-def _measure_print(draws, narrow, narrow_pads, pads, dark, paths, pen, method) -> dict:
-    t0 = time.perf_counter()
-    excluded = narrow_area(draws, narrow, narrow_pads, pads)
-    out = measure_coverage(dark, paths, pen, excluded, method=method)
-    out["coverage_s"] = round(time.perf_counter() - t0, 4)
-    return out
-
-
-def dark_runs(layer) -> tuple:
-    """``layer.dark_runs``, or one dark run of ``layer.dark`` for a layer without them."""
-    runs = getattr(layer, "dark_runs", None)
-    if runs is None:
-        return ((True, np.array([layer.dark], dtype=object)),)
-    return runs
-
-
-def _is_runs(dark) -> bool:
-    return isinstance(dark, tuple)
-
-
-def paint(runs) -> shapely.geometry.base.BaseGeometry:
-    """The dark area of polarity runs ``(is_dark, geoms)``: each run's union added (dark) or cut
-    (clear) in order."""
-    out = shapely.Polygon()
-    for is_dark, geoms in runs:
-        g = shapely.union_all(np.asarray(geoms, dtype=object))
-        out = out.union(g) if is_dark else out.difference(g)
-    return out
-
-
-def narrow_area(draws, narrow: np.ndarray, narrow_pads: np.ndarray, pads):
-    """Copper of the left-out features that nothing printed overlaps (pads excluded)."""
-    g = []
-    if narrow.any():
-        seg = draws.segments[narrow]
-        lines = shapely.linestrings(seg.reshape(-1, 2), indices=np.repeat(np.arange(len(seg)), 2))
-        g.append(shapely.buffer(lines, draws.widths[narrow] / 2, quad_segs=QUAD_SEGS))
-    if len(narrow_pads):
-        g.append(narrow_pads)
-    if not g:
-        return shapely.Polygon()
-    u = shapely.union_all(np.concatenate(g))
-    return u.difference(shapely.union_all(shapely.get_parts(pads)).difference(u)) if narrow.any() else u
-
-
-def _as_flat(paths) -> tuple[np.ndarray, np.ndarray]:
-    """(points, rows per path) of a list of paths, or the pair itself."""
-    if isinstance(paths, tuple):
-        return paths
-    if not paths:
-        return np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
-    return (np.concatenate([p.coords for p in paths]),
-            np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths)))
-
-
-def ink_area(paths, pen: float, grid_size: float | None = 1e-4):
-    """The area the pen marks: every stroke buffered by half the pen width, unioned (exact, slow).
-
-    ``grid_size`` snaps the union to a 0.1 um grid, which keeps GEOS robust on the many nearly
-    coincident edges of neighbouring passes.
-    """
-    xy, n = _as_flat(paths)
-    if len(n) == 0:
-        return shapely.Polygon()
-    one = n == 1  # a single point as a line of no length
-    if one.any():
-        st = np.cumsum(n) - n
-        xy = np.insert(xy, st[one] + 1, xy[st[one]], axis=0)
-        n = np.maximum(n, 2)
-    ink = shapely.buffer(shapely.linestrings(xy, indices=np.repeat(np.arange(len(n)), n)), pen / 2,
-                         quad_segs=QUAD_SEGS)
-    bad = ~shapely.is_valid(ink)
-    ink[bad] = shapely.make_valid(ink[bad])
-    return shapely.union_all(ink, grid_size=grid_size)
-
-
-def measure_coverage(dark, paths, pen: float, excluded=None, method: str = "raster",
-                     max_pixels: float | None = None) -> dict:
-    """Coverage of the copper (less ``excluded``) by the ink, and spill of ink outside the copper.
-
-    ``dark`` is the copper: a geometry, or polarity runs ``(is_dark, geoms)`` as
-    ``Layer.dark_runs`` holds them (painted in order; the raster method never unions them).
-    ``paths``: a list of Path, or (points (n, 2), points per path).
-    ``method="exact"`` unions the buffered strokes with shapely (seconds on a large board);
-    ``"raster"`` renders copper and strokes (round caps and joins, antialiased) with Agg at a
-    pixel of max(pen/8, what keeps the image under ``max_pixels``) and compares coverage per
-    pixel: within about 0.1 percent of exact on coverage (chibi, 0.026 mm pixel: 0.99742 against
-    0.99752; the synthetic board of 20,000 traces, 0.082 mm: 0.99952 against 0.99946), while its
-    spill has a floor of edge noise that grows with the pixel (0.004 percent of the copper area on
-    chibi, 0.49 percent on the synthetic board, both about 0.001 percent exact; at 3e6 pixels,
-    0.16 mm, the synthetic board read 1.55 percent). Overlapping primitives of the runs add up in
-    antialiased edge pixels: copper +0.08 percent on chibi. 12e6 pixels cost about 180 MB.
-    By default ``max_pixels`` grows with the strokes' vertices (5 pixels a vertex, from 3e6 to
-    12e6), so the pixels cost about the same share of the estimate as the strokes: chibi's
-    0.1 M vertices get 3e6 (0.05 mm: 0.99732, spill 0.015 percent), the synthetic board's
-    2.4 M get 12e6.
-    """
-    if excluded is not None and excluded.is_empty:
-        excluded = None
-    if method == "exact":
-        if _is_runs(dark):
-            dark = paint(dark)
-        ink = ink_area(paths, pen)
-        copper = dark if excluded is None else dark.difference(excluded)
-        copper_mm2 = float(copper.area)
-        covered = float(ink.intersection(copper, grid_size=1e-4).area)
-        spill = float(ink.difference(dark, grid_size=1e-4).area)
-        out = {"ink_mm2": float(ink.area)}
-    elif method == "raster":
-        runs = dark if _is_runs(dark) else ((True, np.array([dark], dtype=object)),)
-        covered, spill, copper_mm2, out = _raster_coverage(runs, paths, pen, excluded, max_pixels)
-    else:
-        raise ValueError(f"unknown coverage method {method!r}")
-    out.update({
-        "coverage_method": method,
-        "copper_mm2": copper_mm2,
-        "coverage": covered / copper_mm2 if copper_mm2 else 1.0,
-        "spill_mm2": spill,
-        "spill_fraction": spill / copper_mm2 if copper_mm2 else 0.0,
-    })
-    return out
-
-
-def _fill_path(geoms):
-    """One matplotlib path of all rings of the polygons in ``geoms``, holes wound against their
-    exteriors, so that Agg's nonzero fill paints the polygons' union (overlaps included) with the
-    holes open. Only rings wound against the majority are reversed (GEOS writes exteriors
-    clockwise), by their signed areas in numpy."""
-    from matplotlib.path import Path as MPath
-
-    g = np.asarray(geoms, dtype=object).ravel()
-    if len(g) == 0:
-        return None
-    tid = shapely.get_type_id(g)
-    if not np.all(tid == 3):
-        g = shapely.get_parts(g)
-        tid = shapely.get_type_id(g)
-    g = g[(tid == 3) & ~shapely.is_empty(g)]
-    if len(g) == 0:
-        return None
-    nint = shapely.get_num_interior_rings(g)
-    if nint.any():
-        rings, owner = shapely.get_rings(g, return_index=True)
-        exterior = np.r_[True, owner[1:] != owner[:-1]]
-        xy, idx = shapely.get_coordinates(rings, return_index=True)
-    else:  # a polygon is its exterior ring
-        xy, idx = shapely.get_coordinates(g, return_index=True)
-        exterior = np.ones(len(g), dtype=bool)
-    n = len(exterior)
-    cnt = np.bincount(idx, minlength=n)
-    beg = np.cumsum(cnt) - cnt
-    x, y = xy[:, 0], xy[:, 1]
-    cr = np.zeros(len(xy))
-    cr[:-1] = x[:-1] * y[1:] - x[1:] * y[:-1]  # closed rings: the last vertex repeats the first
-    cr[(beg + cnt - 1)[cnt > 0]] = 0.0
-    ccw = np.bincount(idx, weights=cr, minlength=n) > 0
-    want = ccw[exterior].sum() * 2 >= exterior.sum()  # the exteriors' majority winding
-    flip = ccw != np.where(exterior, want, not want)
-    if flip.any():
-        j = np.arange(len(xy))
-        rev = 2 * beg[idx] + cnt[idx] - 1 - j
-        xy = np.take(xy, np.where(flip[idx], rev, j), axis=0)
-    codes = np.full(len(xy), MPath.LINETO, dtype=np.uint8)
-    codes[beg[cnt > 0]] = MPath.MOVETO
-    return MPath(xy, codes)
-
-
-def _stroke_path(xy: np.ndarray, n: np.ndarray):
-    """One matplotlib path of all toolpaths, their points ``xy`` with ``n`` per path (a single
-    point as a segment 1e-9 mm long: Agg draws nothing for a segment of no length), and the
-    bounds of their points."""
-    from matplotlib.path import Path as MPath
-
-    x, y = xy[:, 0], xy[:, 1]  # (reductions along axis 0 of an (n, 2) array are slow)
-    bounds = (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
-    if (n == 1).any():
-        one = np.flatnonzero(n == 1)
-        starts = np.cumsum(n) - n
-        xy = np.insert(xy, starts[one] + 1, xy[starts[one]] + [1e-9, 0.0], axis=0)
-        n = np.maximum(n, 2)
-    codes = np.full(len(xy), MPath.LINETO, dtype=np.uint8)
-    codes[np.cumsum(n) - n] = MPath.MOVETO
-    path = MPath(xy, codes)
-    # matplotlib would merge vertices within 1/9 px of a line: on rings of a few pixels that
-    # pulls the pen's edge inwards (synthetic board at 0.16 mm pixels: coverage 0.9915 against
-    # 0.9995 exact; unsimplified 0.99999), and rendering them all costs little more
-    path.should_simplify = False
-    return path, bounds
-
-
-def _mpl_polygons(g):
-    return _fill_path([g])
-
-
-def _raster_coverage(runs, paths, pen, excluded, max_pixels):
-    from matplotlib.backends.backend_agg import RendererAgg
-    from matplotlib.transforms import Affine2D
-
-    dark_geoms = [np.asarray(g, dtype=object).ravel() for d, g in runs if d]
-    if not dark_geoms:
-        return 0.0, 0.0, 0.0, {}
-    b = shapely.total_bounds(np.concatenate(dark_geoms))
-    if np.isnan(b).any():
-        return 0.0, 0.0, 0.0, {}
-    x0, y0, x1, y1 = b.tolist()
-    strokes = None
-    xy, n = _as_flat(paths)
-    if len(n):
-        strokes, (px0, py0, px1, py1) = _stroke_path(xy, n)
-        x0, y0, x1, y1 = min(x0, px0), min(y0, py0), max(x1, px1), max(y1, py1)
-    x0, y0, x1, y1 = x0 - pen, y0 - pen, x1 + pen, y1 + pen
-    if max_pixels is None:
-        max_pixels = min(max(3e6, 5.0 * len(xy)), 12e6)
-    res = max(pen / 8, float(np.sqrt((x1 - x0) * (y1 - y0) / max_pixels)))
-    w, h = int(np.ceil((x1 - x0) / res)), int(np.ceil((y1 - y0) / res))
-
-    # under 2 px the pen's joins are drawn mitred (cheaper; what round joins add is < 0.2 px2)
-    join = "round" if pen / res >= 2 else "miter"
-
-    def render(path, width=None, box=None):
-        """Alpha (rows, cols) of ``path`` filled (or stroked ``width`` px wide) on the pixel box
-        (col0, row0 from the bottom, cols, rows), by default the whole image."""
-        c0, r0, cw, ch = box or (0, 0, w, h)
-        r = RendererAgg(cw, ch, 72)  # at 72 dpi a line width in points is in pixels
-        gc = r.new_gc()
-        gc.set_antialiased(True)
-        gc.set_snap(False)  # matplotlib would move the vertices of small rectilinear paths
-        tr = Affine2D().translate(-x0, -y0).scale(1 / res).translate(-c0, -r0)
-        if width is None:
-            gc.set_linewidth(0)
-            r.draw_path(gc, path, tr, (0, 0, 0, 1))
-        else:
-            gc.set_linewidth(width)
-            gc.set_capstyle("round")
-            gc.set_joinstyle(join)
-            r.draw_path(gc, path, tr, None)
-        return np.asarray(r.buffer_rgba())[:, :, 3]
-
-    cu = np.zeros((h, w), dtype=np.uint8)
-    if len(runs) == 1:
-        p = _fill_path(runs[0][1])
-        if p is not None:
-            cu = render(p)
-    else:
-        # runs in file order, each on the pixels of its bounding box: a dark run raises the
-        # alpha there to its own, a clear one lowers it to its complement
-        cu = cu.copy()
-        for is_dark, geoms in runs:
-            p = _fill_path(geoms)
-            if p is None:
-                continue
-            bx = shapely.total_bounds(np.asarray(geoms, dtype=object))
-            c0 = max(int(np.floor((bx[0] - x0) / res)) - 1, 0)
-            r0 = max(int(np.floor((bx[1] - y0) / res)) - 1, 0)
-            c1 = min(int(np.ceil((bx[2] - x0) / res)) + 1, w)
-            r1 = min(int(np.ceil((bx[3] - y0) / res)) + 1, h)
-            if c1 <= c0 or r1 <= r0:
-                continue
-            a = render(p, box=(c0, r0, c1 - c0, r1 - r0))
-            sub = cu[h - r1:h - r0, c0:c1]  # image rows run from the top
-            if is_dark:
-                np.maximum(sub, a, out=sub)
-            else:
-                np.minimum(sub, 255 - a, out=sub)
-    copper = cu
-    if excluded is not None:
-        ex = _fill_path([excluded])
-        if ex is not None:
-            copper = cu - np.minimum(cu, render(ex))
-    ink = render(strokes, pen / res) if strokes is not None else np.zeros_like(cu)
-    px = res * res / 255.0
-    covered = np.minimum(ink, copper).sum(dtype=np.int64)
-    spill = (ink - np.minimum(ink, cu)).sum(dtype=np.int64)
-    return (float(covered * px), float(spill * px), float(copper.sum(dtype=np.int64) * px),
-            {"raster_mm": res, "ink_mm2": float(ink.sum(dtype=np.int64) * px)})
