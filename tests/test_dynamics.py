@@ -16,7 +16,7 @@ from pcbgantry import dynamics as dyn
 from pcbgantry.bondgraph import assign_causality, inverse_model, symbolic_model
 from pcbgantry.errors import InputError
 from pcbgantry.machine import default_machine
-from pcbgantry.motors import available_torque, stepper_current_limit, stepper_pullout_torque
+from pcbgantry.dynamics.motors import available_torque, stepper_current_limit, stepper_pullout_torque
 
 M0 = default_machine()
 

@@ -155,7 +155,7 @@ def test_efficiency_lowers_the_motor_acceleration_limit():
     r M, r V, r G over eta (hand form of motor_accel_limit)."""
     eta = 0.7
     m = with_transmissions(M0, efficiency=eta)
-    from pcbgantry.motors import available_torque
+    from pcbgantry.dynamics.motors import available_torque
     for a, ax in enumerate(m.axes):
         v = 0.05
         mo, r = ax.motor, ax.transmission.radius_m

@@ -132,7 +132,7 @@ def torque_envelope_figure(analysis):
     """Required |torque| against motor speed (per speed column the largest of every sample and
     knot) with the available envelope (and times the margin)."""
     from ..dynamics import motor_top_speed
-    from ..motors import available_torque
+    from ..dynamics.motors import available_torque
 
     plt = _plt()
     machine = analysis.job.machine

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .machine import Motor
+from ..machine import Motor
 
 
 def stepper_current_limit(motor: Motor, omega_rad_s) -> np.ndarray:
