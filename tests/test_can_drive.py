@@ -352,6 +352,15 @@ def test_servo_axis_is_the_exact_solution_of_its_closed_loop():
     assert tq == pytest.approx(g * prm.radius_m, rel=1e-6)  # holds the head against gravity
 
 
+def test_stepper_pull_out_is_the_envelope_the_report_checks_against():
+    from pcbgantry.dynamics import available_torque
+
+    m = default_machine()
+    st = StepperAxis(AxisParams.from_machine(m, 0))
+    w = np.linspace(-400.0, 400.0, 801)
+    assert np.array_equal([st.pull_out_torque_Nm(x) for x in w], available_torque(m.axes[0].motor, w))
+
+
 def test_stepper_follows_within_pull_out_and_loses_steps_beyond():
     m = default_machine()
     prm = AxisParams.from_machine(m, 0)

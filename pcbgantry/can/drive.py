@@ -37,6 +37,7 @@ import numpy as np
 from canopen import objectdictionary as cood
 from scipy.linalg import expm
 
+from ..dynamics.motors import envelope_constants, phase_current
 from . import protocol as p
 
 log = logging.getLogger(__name__)
@@ -166,8 +167,8 @@ class StepperAxis:
     """An open-loop stepper: the rotor follows the commanded field while the torque the move asks
     for stays within the pull-out torque at that speed, and loses steps otherwise.
 
-    Pull-out (design.md section 3): the largest current at mechanical speed w satisfies
-    (R I + K w)^2 + (N_r w L I)^2 <= V^2, capped at the rated current; T_po = K I.
+    Pull-out (design.md section 3, pcbgantry.dynamics.motors): the largest current at mechanical
+    speed w satisfies (R I + K w)^2 + (N_r w L I)^2 <= V^2, capped at the rated current; T_po = K I.
     After a stall the rotor stands until the command slows to a crawl, then locks again on the
     field a whole number of electrical cycles (4 full steps) away: the steps are lost.
     The position reported is the rotor's (as with an encoder), so the drive's following-error
@@ -182,6 +183,7 @@ class StepperAxis:
         mot = params.motor
         mm_per_rev = params.radius_m * 2.0 * math.pi
         self.electrical_cycle_m = 4.0 * mm_per_rev / mot.full_steps_per_rev
+        self._envelope = envelope_constants(mot)
         self.reset(0.0)
 
     def reset(self, position_m: float) -> None:
@@ -193,18 +195,8 @@ class StepperAxis:
         self.lost_m = 0.0
 
     def pull_out_torque_Nm(self, omega: float) -> float:
-        mot = self.p.motor
-        R, L, K, V = (mot.winding_resistance_ohm, mot.winding_inductance_H,
-                      mot.torque_constant_Nm_A, mot.supply_voltage_V)
-        omega = abs(omega)
-        xl = mot.rotor_teeth * omega * L
-        a = R * R + xl * xl
-        b = 2.0 * R * K * omega
-        cc = K * K * omega * omega - V * V
-        disc = b * b - 4.0 * a * cc
-        i = (-b + math.sqrt(disc)) / (2.0 * a) if disc > 0 else 0.0
-        i = max(0.0, min(mot.rated_current_A, i))
-        return K * i
+        """The motor's pull-out torque at ``omega`` (rad/s): pcbgantry.dynamics.motors' envelope."""
+        return self.p.motor.torque_constant_Nm_A * phase_current(abs(float(omega)), *self._envelope)
 
     def step(self, target_m: float, dt: float) -> tuple[float, float, float]:
         w = (target_m - self.r) / dt

@@ -14,6 +14,7 @@ from ..errors import InputError
 from ..machine import Machine
 from .gantry import _sym
 from .model import _coef
+from .motors import envelope_constants, phase_current
 from .plant import _discrete_plant, initial_state, plant_model
 from .validate import validate_for_dynamics
 
@@ -166,11 +167,6 @@ class _Bank:
             self.micro = np.array([2 * math.pi / (m.full_steps_per_rev * m.microsteps) for m in mo])
             self.steps_per_cycle = np.array([m.full_steps_per_rev / m.rotor_teeth for m in mo])
             self.motors = mo
-            self.k_m = np.array([m.torque_constant_Nm_A for m in mo])
-            self.R_w = np.array([m.winding_resistance_ohm for m in mo])
-            self.L_w = np.array([m.winding_inductance_H for m in mo])
-            self.V_s = np.array([m.supply_voltage_V for m in mo])
-            self.I_r = np.array([m.rated_current_A for m in mo])
 
     def _stepper_axis(self, a: int, th_old: float, th_new: float) -> None:
         """The sub-steps of one stepper axis in plain floats (a 2-state model: numpy's per-call
@@ -184,23 +180,19 @@ class _Bank:
         s, u = self.s[a].tolist(), self.u[a].tolist()
         ns, nu = len(s), len(u)
         r, Nr, mu, th0 = float(self.r[a]), float(self.Nr[a]), float(self.micro[a]), float(self.theta0[a])
-        Rw, Lw, Km, Vs, Ir = (float(x[a]) for x in (self.R_w, self.L_w, self.k_m, self.V_s, self.I_r))
-        damp = self.machine.axes[self.axes[a]].motor.driver_damping * Km / Rw
+        env = envelope_constants(self.motors[a])
+        Rw, Km = env[0], env[2]
+        damp = self.motors[a].driver_damping * Km / Rw
         dj = self.drive_j[a]
         cj = [j for (ax, j) in self.coul_j if ax == a]
         fc = float(self.coul_mag[a])
         N = self.substeps
-        sqrt, sin = math.sqrt, math.sin
+        sin = math.sin
         for j in range(1, N + 1):
             th = th_old + (th_new - th_old) * (j / N)
             th = round((th - th0) / mu) * mu + th0
             vel = sum(Cv[i] * s[i] for i in range(ns)) + sum(Dv[i] * u[i] for i in range(nu))
-            w = abs(vel / r)
-            X = Nr * w * Lw
-            aa = Rw * Rw + X * X
-            bh = Rw * Km * w
-            c = (Km * w) ** 2 - Vs * Vs
-            imax = min(max((-bh + sqrt(max(bh * bh - aa * c, 0.0))) / aa, 0.0), Ir)
+            imax = phase_current(abs(vel / r), *env)
             u[dj] = imax * sin(Nr * (th - s[-1] / r)) - damp * vel / r
             for k in cj:
                 u[k] = fc * (1.0 if vel > 0 else -1.0 if vel < 0 else 0.0)
@@ -208,15 +200,6 @@ class _Bank:
                  for i in range(ns)]
         self.s[a] = s
         self.u[a] = u
-
-    def _imax(self, omega: np.ndarray) -> np.ndarray:
-        """The stepper envelope's current (motors.stepper_current_limit) for all axes at once."""
-        w = np.abs(omega)
-        X = self.Nr * w * self.L_w
-        a = self.R_w ** 2 + X * X
-        bh = self.R_w * self.k_m * w
-        c = (self.k_m * w) ** 2 - self.V_s ** 2
-        return np.clip((-bh + np.sqrt(np.maximum(bh * bh - a * c, 0.0))) / a, 0.0, self.I_r)
 
     def _velocity(self) -> np.ndarray:
         return np.einsum("ks,ks->k", self.Cv, self.s) + np.einsum("ku,ku->k", self.Dv, self.u)

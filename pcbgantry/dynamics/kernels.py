@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .motors import envelope_constants, phase_current, stepper_rated_current_speed
+
 if TYPE_CHECKING:
     from .bank import _Bank
 
@@ -281,14 +283,12 @@ class _StepperAxis:
         mo = bank.motors[a]
         self.r, self.Nr = float(bank.r[a]), float(bank.Nr[a])
         self.mu, self.spc = float(bank.micro[a]), float(bank.steps_per_cycle[a])
-        self.Rw, self.Lw, self.Km = mo.winding_resistance_ohm, mo.winding_inductance_H, mo.torque_constant_Nm_A
-        self.Vs, self.Ir = mo.supply_voltage_V, mo.rated_current_A
-        Rw, Km, Vs, Ir, X = self.Rw, self.Km, self.Vs, self.Ir, self.Nr * self.Lw * self.Ir
+        self.env = envelope_constants(mo)  # (R, L, K_m, V_s, I_r, N_r) for motors.phase_current
+        self.Rw, self.Km, self.Ir = self.env[0], self.env[2], self.env[4]
         # below this speed the envelope's current is >= I_r (the formula is decreasing in omega),
         # so min(..., I_r) = I_r exactly: the square root is skipped there (margin 1e-9)
-        qa, qb, qc = Km * Km + X * X, 2 * Rw * Ir * Km, (Rw * Ir) ** 2 - Vs * Vs
-        self.w_cap = (0.0 if qc >= 0 else (-qb + math.sqrt(qb * qb - 4 * qa * qc)) / (2 * qa)) * (1 - 1e-9)
-        self.damp = mo.driver_damping * Km / Rw
+        self.w_cap = stepper_rated_current_speed(mo) * (1 - 1e-9)
+        self.damp = mo.driver_damping * self.Km / self.Rw
         self.N = bank.substeps
         dj = bank.drive_j[a]
         cj = [j for (ax, j) in bank.coul_j if ax == a]
@@ -365,12 +365,7 @@ class _StepperAxis:
         """A sub-step of the rigid loop above w_cap: the envelope's current (below I_r)."""
         kq, cw = self.Nr / self.r, self.cv[0] / self.r
         om = cw * s0
-        w = om if om >= 0.0 else -om
-        X = self.Nr * self.Lw * w
-        aa = self.Rw * self.Rw + X * X
-        bh = self.Rw * self.Km * w
-        c = (self.Km * w) ** 2 - self.Vs * self.Vs
-        imax = min(max((-bh + math.sqrt(max(bh * bh - aa * c, 0.0))) / aa, 0.0), self.Ir)
+        imax = phase_current(om if om >= 0.0 else -om, *self.env)
         ui = imax * math.sin(a - z) - self.damp * om
         p00, _, p10, _ = self.P
         return (p00 * s0 + self.gi[0] * ui + self.gk[0], z + kq * (p10 * s0 + self.gi[1] * ui + self.gk[1]), ui)
@@ -420,8 +415,7 @@ class _StepperAxis:
                 recc = [uc] * len(rec0)
         else:
             r, Nr = self.r, self.Nr
-            Rw, Lw, Km, Vs, Ir, w_cap, damp = self.Rw, self.Lw, self.Km, self.Vs, self.Ir, self.w_cap, self.damp
-            Rw2, RwKm, Vs2, NrLw = Rw * Rw, Rw * Km, Vs * Vs, Nr * Lw
+            env, Ir, w_cap, damp = self.env, self.Ir, self.w_cap, self.damp
             p00, p01, p10, p11 = self.P
             gi0, gi1 = self.gi
             gk0, gk1 = self.gk
@@ -429,19 +423,12 @@ class _StepperAxis:
             cv0, cv1, dvi, dvk, dvc = self.cv
             fc, kq = self.fc, Nr / r
             coulomb = bool(self.cj)
-            sqrt, sin = math.sqrt, math.sin
+            sin = math.sin
             for k in range(0, len(ang), N):
                 for a in ang[k:k + N]:
                     vel = cv0 * s0 + cv1 * s1 + dvi * ui + dvk + dvc * uc
                     w = abs(vel / r)
-                    if w < w_cap:
-                        imax = Ir
-                    else:
-                        X = NrLw * w
-                        aa = Rw2 + X * X
-                        bh = RwKm * w
-                        c = (Km * w) ** 2 - Vs2
-                        imax = min(max((-bh + sqrt(max(bh * bh - aa * c, 0.0))) / aa, 0.0), Ir)
+                    imax = Ir if w < w_cap else phase_current(w, *env)
                     ui = imax * sin(a - kq * s1) - damp * vel / r
                     if coulomb:
                         uc = fc * (1.0 if vel > 0 else -1.0 if vel < 0 else 0.0)

@@ -1,4 +1,4 @@
-"""Motor torque envelopes (design.md section 3), vectorised over speed.
+"""Motor torque envelopes (design.md section 3): the one place they are written.
 
 Stepper (current-driven, chopper driver at supply V_s): the largest phase current at rotor speed
 omega satisfies (R I + K_m omega)^2 + (N_r omega L I)^2 <= V_s^2, capped at the rated current I_r;
@@ -6,27 +6,54 @@ the pull-out torque is T_po(omega) = K_m I(omega).
 
 DC servo: the current the supply can push against the back emf, (V_s - k_e |omega|) / R, capped at
 the rated current: T(omega) = k_t min(I_r, max(0, (V_s - k_e |omega|) / R)). (k_e = k_t in SI.)
+
+Everything that needs the envelope calls these: feasibility and the planner's limits (arrays),
+the direct-dynamics kernels and the simulated CAN drive (one float per sub-step:
+``phase_current`` on ``envelope_constants``, no numpy call).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from ..machine import Motor
 
 
-def stepper_current_limit(motor: Motor, omega_rad_s) -> np.ndarray:
-    """Largest phase current (A) at speed omega: root of the envelope quadratic, capped at I_r."""
-    w = np.abs(np.asarray(omega_rad_s, dtype=float))
-    Rw, L, K, Vs = (motor.winding_resistance_ohm, motor.winding_inductance_H,
-                    motor.torque_constant_Nm_A, motor.supply_voltage_V)
-    X = motor.rotor_teeth * w * L  # winding reactance at the electrical frequency N_r omega
+def envelope_constants(motor: Motor) -> tuple[float, float, float, float, float, float]:
+    """(R, L, K_m, V_s, I_r, N_r): the stepper envelope's constants, for ``phase_current``."""
+    return (motor.winding_resistance_ohm, motor.winding_inductance_H, motor.torque_constant_Nm_A,
+            motor.supply_voltage_V, motor.rated_current_A, motor.rotor_teeth)
+
+
+def phase_current(w, Rw, L, K, Vs, Ir, Nr):
+    """The stepper's largest phase current (A) at speed ``w`` >= 0 (rad/s): the root of the
+    envelope quadratic a I^2 + 2 bh I + c = 0, capped to [0, I_r]. ``w`` a float (returns a
+    float: the kernels call this per sub-step) or an array."""
+    X = Nr * w * L  # winding reactance at the electrical frequency N_r omega
     a = Rw * Rw + X * X
     bh = Rw * K * w  # half the linear coefficient
     c = K * K * w * w - Vs * Vs
-    disc = np.maximum(bh * bh - a * c, 0.0)
-    current = (-bh + np.sqrt(disc)) / a
-    return np.clip(current, 0.0, motor.rated_current_A)
+    disc = bh * bh - a * c
+    if type(w) is float:  # noqa: E721 (numpy scalars take the array path, as before)
+        return min(max((-bh + math.sqrt(max(disc, 0.0))) / a, 0.0), Ir)
+    return np.clip((-bh + np.sqrt(np.maximum(disc, 0.0))) / a, 0.0, Ir)
+
+
+def stepper_rated_current_speed(motor: Motor) -> float:
+    """The speed (rad/s) up to which the envelope gives the full rated current I_r: the root of
+    (R I_r + K w)^2 + (N_r w L I_r)^2 = V_s^2 (0 when even standing still V_s < R I_r). The
+    envelope's current is decreasing in omega, so below this speed it is I_r."""
+    Rw, L, K, Vs, Ir, Nr = envelope_constants(motor)
+    X = Nr * L * Ir
+    qa, qb, qc = K * K + X * X, 2 * Rw * Ir * K, (Rw * Ir) ** 2 - Vs * Vs
+    return 0.0 if qc >= 0 else (-qb + math.sqrt(qb * qb - 4 * qa * qc)) / (2 * qa)
+
+
+def stepper_current_limit(motor: Motor, omega_rad_s) -> np.ndarray:
+    """Largest phase current (A) at speed omega: root of the envelope quadratic, capped at I_r."""
+    return phase_current(np.abs(np.asarray(omega_rad_s, dtype=float)), *envelope_constants(motor))
 
 
 def stepper_pullout_torque(motor: Motor, omega_rad_s) -> np.ndarray:
