@@ -20,9 +20,10 @@ module per concern (imports run downwards in this list; none goes back up):
   (``check_feasibility``, ``motor_accel_limit``, ``axis_limits_from_motors``,
   ``path_limits_from_motors``).
 
-The names below are re-exported here, loaded on first use: importing every module costs about
-half a second more than ``motors`` alone (sympy, the bond-graph package; measured with
-``python -X importtime``), and the simulated CAN drive needs only the envelope.
+The names below are re-exported here, loaded on first use: importing every module takes about a
+second (sympy, scipy, the bond-graph package; measured: 1.05 s against 0.06 s for ``motors``'
+own imports), and the simulated CAN drive, which needs only the envelope, imports ``motors``
+alone.
 """
 
 from __future__ import annotations
