@@ -805,13 +805,13 @@ def parse_gcode(text: str, path: str = "<gcode>", start=None) -> Program:
     """Parse G-code text into a ``Program``; raises InputError (path:line: what) on what it cannot run.
     ``start``: the tool's position in mm work coordinates when the program begins, if known (by
     default it is not: each axis is NaN until the program gives it)."""
-    return _parse_lines(io.StringIO(text), path, start)
+    return _parse_lines(limits.bounded_lines(io.StringIO(text), path), path, start)
 
 
 def read_gcode(path: str) -> Program:
     """Read and parse a G-code file (streamed line by line, so big files do not sit in memory twice)."""
     try:
         with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
-            return _parse_lines(fh, str(path))
+            return _parse_lines(limits.bounded_lines(fh, str(path)), str(path))
     except OSError as e:
         raise InputError(f"cannot read G-code file: {e.strerror or e}", str(path)) from e

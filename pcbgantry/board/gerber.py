@@ -499,7 +499,7 @@ def paint_runs(runs, unions: dict | None = None) -> BaseGeometry:
     """The dark area of polarity runs ``(is_dark, geoms)`` in file order: each run's union added
     to (dark) or cut from (clear) the image so far. ``unions`` holds runs' unions already made
     (by index), so they are not made again. (What ``Layer.dark`` computes when first asked.)"""
-    canvas = _Canvas()
+    canvas = _Canvas(_grid_cell([np.asarray(geoms, dtype=object) for _, geoms in runs]))
     for k, (is_dark, geoms) in enumerate(runs):
         whole = unions.get(k) if unions else None
         if whole is None:
@@ -625,8 +625,8 @@ def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry
     # ---- polarity in file order: the pads now (printing needs them), the dark area when asked
     runs: list = []
     unions: dict = {}
-    pads = _Canvas()
     strokes = False
+    run_geoms = []
     for run in range(n_runs):
         p, d = pad_parts[run], draw_parts[run]
         if not p and not d:
@@ -635,8 +635,12 @@ def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry
         geoms[:len(p)] = p
         geoms[len(p):] = d
         strokes = strokes or bool(d)
+        run_geoms.append((run, geoms, len(p)))
+    del pad_parts, draw_parts
+    pads = _Canvas(_grid_cell([g for _, g, _ in run_geoms]))
+    for run, geoms, n_pads in run_geoms:
         if f.run_dark[run]:
-            pads.add(_run_pads_union(geoms, len(p)))
+            pads.add(_run_pads_union(geoms, n_pads))
         else:
             whole = unions[len(runs)] = _run_union(geoms)
             if not whole.is_empty:
@@ -652,21 +656,76 @@ class _Canvas:
 
     A run is merged with (dark) or cut from (clear) only the polygons whose boxes meet its box,
     so a file that switches polarity thousands of times (isolation cut pad by pad) costs the
-    size of each neighbourhood, not of the whole board, per switch.
+    size of each neighbourhood, not of the whole board, per switch. The polygons are found
+    through a uniform grid of ``cell`` mm (each polygon listed in the cells its box meets; one
+    meeting more than ``GRID_MAX_CELLS`` cells is checked on every query instead), so a query
+    costs its neighbourhood, not the number of polygons made so far; the box table grows by
+    doubling. ``cell`` None: every query checks every box (a canvas of few runs).
     """
 
-    def __init__(self):
-        self.parts: list[BaseGeometry] = []
-        self.boxes = np.zeros((0, 4))
-        self.alive = np.zeros(0, dtype=bool)
+    GRID_MAX_CELLS = 64
+
+    def __init__(self, cell: float | None = None):
+        self.parts: list[BaseGeometry | None] = []
+        self._boxes = np.zeros((16, 4))
+        self._alive = np.zeros(16, dtype=bool)
+        self.n = 0  # parts made so far (dead ones stay, as None, so their numbers stay valid)
+        self.n_alive = 0
+        self.cell = cell if cell is not None and math.isfinite(cell) and cell > 0 else None
+        self.grid: dict[tuple[int, int], list[int]] = {}
+        self.wide: list[int] = []  # parts listed in no cell (boxes over too many cells)
         self.tiled = False  # tiles share edges: then the parts need one union at the end
         self.whole: BaseGeometry | None = None  # a multipolygon of exactly the live parts, if known
 
+    @property
+    def boxes(self) -> np.ndarray:
+        return self._boxes[:self.n]
+
+    @property
+    def alive(self) -> np.ndarray:
+        return self._alive[:self.n]
+
+    def _cells(self, x0, y0, x1, y1):
+        """The grid cells a box meets (ix0, ix1, iy0, iy1), or None if more than GRID_MAX_CELLS."""
+        c = self.cell
+        ix0, ix1 = math.floor(x0 / c), math.floor(x1 / c)
+        iy0, iy1 = math.floor(y0 / c), math.floor(y1 / c)
+        if (ix1 - ix0 + 1) * (iy1 - iy0 + 1) > self.GRID_MAX_CELLS:
+            return None
+        return ix0, ix1, iy0, iy1
+
     def _near(self, g: BaseGeometry) -> np.ndarray:
         x0, y0, x1, y1 = g.bounds
-        b = self.boxes
-        return np.nonzero(self.alive & (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1)
-                          & (b[:, 3] >= y0))[0]
+        cells = self._cells(x0, y0, x1, y1) if self.cell is not None and self.n > 64 else None
+        if cells is None:
+            b = self.boxes
+            return np.nonzero(self.alive & (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1)
+                              & (b[:, 3] >= y0))[0]
+        ix0, ix1, iy0, iy1 = cells
+        found: list[int] = []
+        grid, alive = self.grid, self._alive
+        for ix in range(ix0, ix1 + 1):
+            for iy in range(iy0, iy1 + 1):
+                ids = grid.get((ix, iy))
+                if ids:
+                    if len(ids) > 8:  # drop dead parts from a busy cell's list
+                        live = [i for i in ids if alive[i]]
+                        if len(live) < len(ids):
+                            if live:
+                                grid[(ix, iy)] = ids = live
+                            else:
+                                del grid[(ix, iy)]
+                                continue
+                    found += ids
+        if self.wide:
+            self.wide = [i for i in self.wide if alive[i]]
+            found += self.wide
+        if not found:
+            return np.zeros(0, dtype=np.int64)
+        idx = np.unique(np.asarray(found, dtype=np.int64))
+        b = self._boxes[idx]
+        ok = alive[idx] & (b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0)
+        return idx[ok]
 
     TILE_VERTICES = 2000  # a bigger polygon is cut into tiles so later runs touch only a few
 
@@ -679,8 +738,13 @@ class _Canvas:
         xs, ys = np.linspace(x0, x1, k + 1), np.linspace(y0, y1, k + 1)
         gx0, gy0 = np.meshgrid(xs[:-1], ys[:-1])
         gx1, gy1 = np.meshgrid(xs[1:], ys[1:])
-        cells = [shapely.clip_by_rect(q, a, b, c, d) for a, b, c, d in
-                 zip(gx0.ravel(), gy0.ravel(), gx1.ravel(), gy1.ravel())]
+        cells = np.array([shapely.clip_by_rect(q, a, b, c, d) for a, b, c, d in
+                          zip(gx0.ravel(), gy0.ravel(), gx1.ravel(), gy1.ravel())], dtype=object)
+        # clip_by_rect may leave an invalid polygon (a slit along a cell edge): made valid here,
+        # so the later overlays never see one
+        bad = ~shapely.is_valid(cells)
+        if bad.any():
+            cells[bad] = [_polygonal(g) for g in shapely.make_valid(cells[bad])]
         self.tiled = True
         return [t for c in cells for t in shapely.get_parts(_polygonal(c)) if not t.is_empty]
 
@@ -689,8 +753,8 @@ class _Canvas:
         idx = self._near(g)
         x0, y0, x1, y1 = g.bounds
         big = [i for i in idx if shapely.get_num_coordinates(self.parts[i]) > self.TILE_VERTICES
-               and not (x0 <= self.boxes[i, 0] and y0 <= self.boxes[i, 1]
-                        and self.boxes[i, 2] <= x1 and self.boxes[i, 3] <= y1)]
+               and not (x0 <= self._boxes[i, 0] and y0 <= self._boxes[i, 1]
+                        and self._boxes[i, 2] <= x1 and self._boxes[i, 3] <= y1)]
         if not big:
             return idx
         for i in big:
@@ -699,7 +763,11 @@ class _Canvas:
 
     def _replace(self, idx: np.ndarray, g: BaseGeometry, tile: bool = False) -> None:
         self.whole = None
-        self.alive[idx] = False
+        for i in idx.tolist():
+            if self._alive[i]:
+                self._alive[i] = False
+                self.parts[i] = None
+                self.n_alive -= 1
         if isinstance(g, _Parts):
             new = list(g.parts)
         else:
@@ -707,14 +775,34 @@ class _Canvas:
             new = list(new[~shapely.is_empty(new)])
         if tile:
             new = [t for q in new for t in self._tiles(q)]
-        if new:
-            self.parts.extend(new)
-            self.boxes = np.concatenate([self.boxes, shapely.bounds(np.asarray(new, dtype=object))])
-            self.alive = np.concatenate([self.alive, np.ones(len(new), dtype=bool)])
-        if len(self.parts) > 64 and self.alive.sum() < len(self.parts) // 2:  # compact
-            keep = np.nonzero(self.alive)[0]
-            self.parts = [self.parts[i] for i in keep]
-            self.boxes, self.alive = self.boxes[keep], self.alive[keep]
+        if not new:
+            return
+        m = len(new)
+        if self.n + m > len(self._alive):  # grow by doubling
+            cap = max(2 * len(self._alive), self.n + m)
+            boxes = np.zeros((cap, 4))
+            boxes[:self.n] = self._boxes[:self.n]
+            alive = np.zeros(cap, dtype=bool)
+            alive[:self.n] = self._alive[:self.n]
+            self._boxes, self._alive = boxes, alive
+        first = self.n
+        bxs = shapely.bounds(np.asarray(new, dtype=object))
+        self._boxes[first:first + m] = bxs
+        self._alive[first:first + m] = True
+        self.parts.extend(new)
+        self.n += m
+        self.n_alive += m
+        if self.cell is not None:
+            grid = self.grid
+            for i, (x0, y0, x1, y1) in enumerate(bxs.tolist(), first):
+                cells = self._cells(x0, y0, x1, y1)
+                if cells is None:
+                    self.wide.append(i)
+                    continue
+                ix0, ix1, iy0, iy1 = cells
+                for ix in range(ix0, ix1 + 1):
+                    for iy in range(iy0, iy1 + 1):
+                        grid.setdefault((ix, iy), []).append(i)
 
     def _gather(self, idx: np.ndarray) -> BaseGeometry:
         parts = np.asarray([self.parts[i] for i in idx], dtype=object)
@@ -726,11 +814,11 @@ class _Canvas:
     def add(self, g: BaseGeometry) -> None:
         if g.is_empty:
             return
-        first = not self.alive.any()
+        first = self.n_alive == 0
         idx = self._near_tiled(g)
         self._replace(idx, shapely.union(self._gather(idx), _geometry(g)) if len(idx) else g)
         if (first and not self.tiled and isinstance(g, BaseGeometry) and g.geom_type == "MultiPolygon"
-                and self.alive.sum() == shapely.get_num_geometries(g)):
+                and self.n_alive == shapely.get_num_geometries(g)):
             self.whole = g  # what geometry() would build again from g's parts
 
     def cut(self, g: BaseGeometry) -> None:
@@ -739,14 +827,33 @@ class _Canvas:
             self._replace(idx, shapely.difference(self._gather(idx), _geometry(g)))
 
     def geometry(self) -> BaseGeometry:
-        live = [self.parts[i] for i in np.nonzero(self.alive)[0]]
-        if not live:
+        live = np.nonzero(self.alive)[0]
+        if not len(live):
             return _EMPTY
         if len(live) == 1:
-            return live[0]
+            return self.parts[live[0]]
         if self.whole is not None:
             return self.whole
-        return self._gather(np.nonzero(self.alive)[0])
+        return self._gather(live)
+
+
+def _grid_cell(runs_geoms: list) -> float | None:
+    """A grid cell size for ``_Canvas`` over these runs' primitives: about the side of the board's
+    area per run (None for a few runs, where a scan of the boxes is as cheap)."""
+    if len(runs_geoms) < 64:
+        return None
+    boxes = np.array([shapely.total_bounds(g) for g in runs_geoms if len(g)])
+    if not len(boxes):
+        return None
+    boxes = boxes[np.isfinite(boxes).all(axis=1)]
+    if not len(boxes):
+        return None
+    w = boxes[:, 2].max() - boxes[:, 0].min()
+    h = boxes[:, 3].max() - boxes[:, 1].min()
+    # a run's own box, typically, so a query meets a few cells
+    side = float(np.median(np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])))
+    cell = max(side, math.sqrt(max(w * h, 1e-12) / len(boxes)), 1e-6 * max(w, h, 1e-6))
+    return cell if math.isfinite(cell) and cell > 0 else None
 
 
 # --------------------------------------------------------------------------------------------

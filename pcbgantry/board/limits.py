@@ -28,6 +28,12 @@ MAX_REPEAT_COPIES = 10_000
 MAX_REPEATED_OBJECTS = 500_000
 # Rings of one moire macro primitive
 MAX_MOIRE_RINGS = 100
+# Characters of one G-code or Excellon line (LinuxCNC reads 255): a longer one is garbage or a
+# file without line breaks, refused at its line before it is split into words
+MAX_LINE_CHARS = 100_000
+# Vertices of one region contour (G36/G37) and of one aperture macro outline: the fill of a pad
+# erodes its outline, which costs more than linear time in the vertices of a dense outline
+MAX_REGION_VERTICES = 1_000_000
 
 
 def coord(v: float, what: str, path: str | None, line: int | None, limit: float = MAX_COORD_MM) -> float:
@@ -61,3 +67,18 @@ def finite(v: float, what: str, path: str | None, line: int | None) -> float:
     if not math.isfinite(v):
         raise InputError(f"{what} {v}: not a finite number", path, line)
     return v
+
+
+def bounded_lines(fh, path: str | None, what: str = "line"):
+    """The lines of text stream ``fh``, each read with at most MAX_LINE_CHARS characters: a
+    longer line is an InputError at its line, and is never held whole in memory."""
+    n = 0
+    read = fh.readline
+    while True:
+        s = read(MAX_LINE_CHARS + 1)
+        if not s:
+            return
+        n += 1
+        if len(s) > MAX_LINE_CHARS and s[-1] != "\n":
+            raise InputError(f"{what} longer than {MAX_LINE_CHARS:,} characters (no line breaks?)", path, n)
+        yield s
