@@ -374,6 +374,8 @@ def read_excellon(path: str) -> Layer:
     r = _Reader(path)
     n = 0
     for n, raw in enumerate(text.splitlines(), 1):
+        if len(raw) > limits.MAX_LINE_CHARS:
+            raise InputError(f"line longer than {limits.MAX_LINE_CHARS:,} characters (no line breaks?)", path, n)
         s = raw.strip()
         if not s:
             continue

@@ -258,6 +258,11 @@ class _Features:
             raise InputError(f"too many points after flattening arcs (more than {MAX_POINTS:,})",
                              self.path, line)
 
+    def _check_region(self, n, line):
+        if n > limits.MAX_REGION_VERTICES:
+            raise InputError(f"region contour of {n:,} vertices (limit {limits.MAX_REGION_VERTICES:,}: "
+                             "a pour this detailed is beyond what printing fills)", self.path, line)
+
     def check_range(self, xy: np.ndarray, owner: np.ndarray, lines) -> None:
         """All of ``xy`` (k, 2) within range, else InputError at the first bad object's line."""
         bad = np.nonzero(~(np.abs(xy) <= MAX_COORD_MM).all(axis=1))[0]  # NaN is out of range too
@@ -321,6 +326,7 @@ class _Features:
         ring ``region`` makes of the same edges."""
         while len(ring) > 1 and (ring[-1] == ring[0]).all():
             ring = ring[:-1]
+        self._check_region(len(ring), line)
         self._count(len(ring), line)
         self.region_rings.append(ring)
         self.region_run.append(self._run(dark))
@@ -345,6 +351,7 @@ class _Features:
         ring = np.concatenate(pts)
         while len(ring) > 1 and (ring[-1] == ring[0]).all():
             ring = ring[:-1]  # the ring closes itself; a repeated start would be a 0-length edge
+        self._check_region(len(ring), line)
         self._count(len(ring), line)
         self.region_rings.append(ring)
         self.region_run.append(self._run(dark))
@@ -1506,6 +1513,7 @@ def _gerbonara_macro_shape(ap, tol) -> BaseGeometry:
     for k in range(1, macro.num_parameters + 1):
         binding.setdefault(k, 0.0)  # missing modifiers read as 0, as gerbv does
     shape = _EMPTY
+    dark: list = []
     for prim in macro.primitives:
         if isinstance(prim, amp.Comment):
             continue
@@ -1541,10 +1549,11 @@ def _gerbonara_macro_shape(ap, tol) -> BaseGeometry:
             else:
                 raise InputError(f"unsupported aperture macro primitive {type(prim).__name__}")
         if exposure:
-            shape = shapely.union(shape, g)
-        else:
-            shape = shapely.difference(shape, g)
-    return shape
+            dark.append(g)  # a run of dark primitives is merged by one union (not one by one:
+        else:  # 5,000 primitives took quadratic time)
+            shape = shapely.difference(_union([shape] + dark), g)
+            dark = []
+    return _union([shape] + dark) if dark else shape
 
 
 class _MacroValues:
@@ -1791,6 +1800,10 @@ def _pg_commands(buffer, f: _Features, line: int, counts: dict | None = None, li
 # step-and-repeat blocks making more objects than this, are refused before it starts
 PYGERBER_MAX_BYTES = 1_000_000
 PYGERBER_MAX_REPEATED_OBJECTS = 20_000
+# pygerber builds an aperture macro's primitives slowly too (5,000 primitives: 31 s; 50,000: over
+# 300 s): a macro of more primitives is refused up front
+PYGERBER_MAX_MACRO_PRIMITIVES = 1_000
+_AM_BLOCK = re.compile(r"%\s*AM([^*%]*)\*([^%]*)%")
 _SR_OPEN = re.compile(r"%\s*SRX(\d+)Y(\d+)")
 _SR_ANY = re.compile(r"%\s*SR")
 
@@ -1802,6 +1815,13 @@ def _pygerber_bounds(path: str, text: str) -> None:
     if len(text) > PYGERBER_MAX_BYTES:
         raise InputError(f"{len(text):,} bytes is beyond what the pygerber backend reads "
                          f"({PYGERBER_MAX_BYTES:,} bytes); the default backend (gerbonara) reads it", path)
+    for m in _AM_BLOCK.finditer(text):
+        prims = sum(1 for st in m[2].split("*") if st.strip() and not st.strip().startswith("0"))
+        if prims > PYGERBER_MAX_MACRO_PRIMITIVES:
+            line = text.count("\n", 0, m.start()) + 1
+            raise InputError(f"aperture macro {m[1].strip()} has {prims:,} primitives, beyond what the "
+                             f"pygerber backend reads ({PYGERBER_MAX_MACRO_PRIMITIVES:,}); the default "
+                             "backend (gerbonara) reads it", path, line)
     for m in _SR_OPEN.finditer(text):
         line = text.count("\n", 0, m.start()) + 1
         nx, ny = int(m[1]), int(m[2])

@@ -31,9 +31,9 @@ MAX_MOIRE_RINGS = 100
 # Characters of one G-code or Excellon line (LinuxCNC reads 255): a longer one is garbage or a
 # file without line breaks, refused at its line before it is split into words
 MAX_LINE_CHARS = 100_000
-# Vertices of one region contour (G36/G37) and of one aperture macro outline: the fill of a pad
-# erodes its outline, which costs more than linear time in the vertices of a dense outline
-MAX_REGION_VERTICES = 1_000_000
+# Vertices of one region contour (G36/G37, after flattening arcs): printing fills a pad by eroding
+# its outline, which costs more than linear time in the vertices of a dense outline (1e5: ~25 s)
+MAX_REGION_VERTICES = 300_000
 
 
 def coord(v: float, what: str, path: str | None, line: int | None, limit: float = MAX_COORD_MM) -> float:

@@ -280,6 +280,67 @@ def _polygons(geoms: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndar
     return parts[keep], owner[pi[keep]]
 
 
+# A polygon with more vertices than this is eroded through its outline's band (``_erode_one``):
+# GEOS's inward buffer of one dense outline (a pour of 1e5 vertices with fine detail) takes time
+# and memory growing much faster than its vertices (3e4 vertices: 52 s and 2.9 GB).
+ERODE_BIG_VERTICES = 2000
+# vertices of one piece of outline buffered on its own
+ERODE_CHUNK = 32
+
+
+def _erode_one(poly, d: float, quad_segs: int):
+    """``poly`` (a polygon) eroded by ``d`` > 0, as the polygon less the band of width ``d``
+    about its outline (the points within ``d`` of it): the band is the union of short pieces
+    of the outline (ERODE_CHUNK vertices) each buffered on its own. GEOS buffers one dense
+    outline with all its self-intersections at once; each piece here has few, and the union
+    of the pieces merges them into a band of few vertices, so time and memory stay about
+    linear in the vertices. (The same area as GEOS's erosion up to the arcs' flattening.)"""
+    rings = [np.asarray(poly.exterior.coords)] + [np.asarray(r.coords) for r in poly.interiors]
+    pieces, owner = [], []
+    for r in rings:
+        k = len(r) - 1  # segments of the closed ring
+        if k < 1:
+            continue
+        starts = np.arange(0, k, ERODE_CHUNK)
+        for j, s0 in enumerate(starts):
+            pieces.append(r[s0:min(s0 + ERODE_CHUNK, k) + 1])
+    if not pieces:
+        return shapely.Polygon()
+    counts = np.array([len(p) for p in pieces])
+    lines = shapely.linestrings(np.concatenate(pieces), indices=np.repeat(np.arange(len(pieces)), counts))
+    band = shapely.union_all(shapely.buffer(lines, d, quad_segs=quad_segs))
+    out = shapely.difference(poly, band)
+    if out.geom_type not in ("Polygon", "MultiPolygon"):
+        parts = [g for g in shapely.get_parts(out) if g.geom_type == "Polygon" and not g.is_empty]
+        out = shapely.multipolygons(np.asarray(parts, dtype=object)) if parts else shapely.Polygon()
+    return out
+
+
+def erode(geoms, d: float, quad_segs: int = QUAD_SEGS):
+    """``shapely.buffer(geoms, -d, quad_segs=quad_segs)`` (``d`` > 0), but polygons of more than
+    ERODE_BIG_VERTICES vertices eroded through their outline's band (``_erode_one``), in time and memory
+    about linear in their vertices. A multipolygon is eroded part by part (a disc inside it is inside
+    one part). Small polygons go to one vectorised buffer call, as before."""
+    single = not isinstance(geoms, np.ndarray)
+    arr = np.asarray([geoms] if single else geoms, dtype=object).reshape(-1)
+    out = np.empty(len(arr), dtype=object)
+    big = shapely.get_num_coordinates(arr) > ERODE_BIG_VERTICES
+    if (~big).any():
+        out[~big] = shapely.buffer(arr[~big], -d, quad_segs=quad_segs)
+    for i in np.flatnonzero(big):
+        parts = shapely.get_parts(arr[i])
+        polys = [p for p in parts if p.geom_type == "Polygon"]
+        if len(polys) != len(parts):  # not polygons: GEOS as before
+            out[i] = shapely.buffer(arr[i], -d, quad_segs=quad_segs)
+            continue
+        er = [_erode_one(p, d, quad_segs) if shapely.get_num_coordinates(p) > ERODE_BIG_VERTICES
+              else shapely.buffer(p, -d, quad_segs=quad_segs) for p in polys]
+        er = [g for e in er for g in shapely.get_parts(e) if not g.is_empty]
+        out[i] = (shapely.Polygon() if not er else er[0] if len(er) == 1
+                  else shapely.multipolygons(np.asarray(er, dtype=object)))
+    return out[0] if single else out
+
+
 def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detail: bool = False):
     """Concentric fill of pads and pours: rings at depth pen/2, pen/2 + step, ...
 
@@ -298,7 +359,7 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detai
         owners.append(o[ri])
         depths.append(np.full(len(r), depth))
 
-    safe = shapely.buffer(polys, -pen / 2, quad_segs=QUAD_SEGS)
+    safe = erode(polys, pen / 2)
     cur, own = _polygons(safe, np.arange(len(polys)))
     for k in range(max_rings):
         if len(cur) == 0:
@@ -306,10 +367,10 @@ def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detai
         add(cur, own, pen / 2 + k * step)
         if k == max_rings - 1:
             break  # what is left is hatched
-        nxt = shapely.buffer(cur, -step, quad_segs=QUAD_SEGS)
+        nxt = erode(cur, step)
         ended = shapely.is_empty(nxt)
         if ended.any():
-            sl, so = _polygons(shapely.buffer(cur[ended], -pen / 2, quad_segs=QUAD_SEGS), own[ended])
+            sl, so = _polygons(erode(cur[ended], pen / 2), own[ended])
             if len(sl):
                 add(sl, so, pen + k * step)
         cur, own = _polygons(nxt[~ended], own[~ended])
@@ -892,7 +953,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
 
     # clear draws can cut through dark copper: keep strokes where the pen fits in what is left
     if n_draws and (~dark).any() and paths:
-        safe = shapely.buffer(layer.dark, -pen / 2 * (1 - 1e-6), quad_segs=QUAD_SEGS)
+        safe = erode(layer.dark, pen / 2 * (1 - 1e-6))
         geoms = as_lines(paths)
         clipped = shapely.intersection(geoms, safe)
         parts, pi = shapely.get_parts(clipped, return_index=True)
