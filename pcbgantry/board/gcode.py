@@ -39,7 +39,6 @@ Decisions (the field's controllers differ here; these are the choices and why):
 from __future__ import annotations
 
 import io
-import itertools
 import math
 import re
 from array import array
@@ -806,14 +805,18 @@ def parse_gcode(text: str, path: str = "<gcode>", start=None) -> Program:
     """Parse G-code text into a ``Program``; raises InputError (path:line: what) on what it cannot run.
     ``start``: the tool's position in mm work coordinates when the program begins, if known (by
     default it is not: each axis is NaN until the program gives it)."""
-    return _parse_lines(io.StringIO(text), path, start)
+    return _parse_lines(limits.bounded_lines(io.StringIO(text), path), path, start)
 
 
-def _reported(fh, progress):
-    """The lines of ``fh`` about a megabyte at a time, telling ``progress.set`` the bytes read."""
-    while block := fh.readlines(1 << 20):
-        yield block
-        progress.set(fh.buffer.tell())
+def _reported(lines, fh, progress):
+    """``lines`` (read from ``fh``), telling ``progress.set`` the bytes read about every megabyte."""
+    chars = 0
+    for line in lines:
+        chars += len(line)
+        if chars >= 1 << 20:
+            progress.set(fh.buffer.tell())
+            chars = 0
+        yield line
 
 
 def read_gcode(path: str, progress=None) -> Program:
@@ -821,7 +824,7 @@ def read_gcode(path: str, progress=None) -> Program:
     twice); ``progress`` (a ``progress.Progress``) is told the bytes read every megabyte."""
     try:
         with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
-            lines = fh if progress is None else itertools.chain.from_iterable(_reported(fh, progress))
-            return _parse_lines(lines, str(path))
+            lines = limits.bounded_lines(fh, str(path))
+            return _parse_lines(lines if progress is None else _reported(lines, fh, progress), str(path))
     except OSError as e:
         raise InputError(f"cannot read G-code file: {e.strerror or e}", str(path)) from e
