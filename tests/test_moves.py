@@ -1,6 +1,9 @@
 """Placement, arc segmentation by chord tolerance (GRBL), path-to-move expansion, travel checks."""
 
+import importlib.util
+import json
 import math
+from pathlib import Path as FsPath
 
 import numpy as np
 import pytest
@@ -138,62 +141,37 @@ def test_gcode_moves_are_continuous_and_arcs_stay_on_their_circle(tmp_path):
 # paths_to_moves, check_travel, Moves.concat / take against the implementation they replaced
 
 
-def reference_paths_to_moves(paths, machine, placement, start_xy=None):
-    """paths_to_moves as it was (commit caffba0): rows per path by index arithmetic into (n, 3)
-    arrays, then the rows of no length dropped with np.linalg.norm."""
-    from pcbgantry.movetable import CUT, DRILL, PLUNGE, RETRACT, TRAVEL
-    from pcbgantry.moves import _OP_KIND, _op_depth
+def rows_by_spec(paths, machine, placement, start_xy=None):
+    """paths_to_moves as its docstring states it, one row at a time: per path a travel at the
+    safe height to its first point, a plunge (for a drill, the drill stroke) to the work height
+    of its operation, a stroke between consecutive points, a retract; then the rows of no length
+    (numpy's norm of end - start not above 1e-9 mm) left out."""
+    from pcbgantry.movetable import CUT, DRILL, PLUNGE, PRINT, RETRACT, TRAVEL
 
     if not paths:
         return Moves()
     t = machine.tool
-    safe_z = t.surface_z_mm + t.pen_up_mm
-    n_pts = np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths))
-    ops = [p.op for p in paths]
-    is_drill = np.fromiter((o == "drill" for o in ops), dtype=bool, count=len(paths))
-    work_z = np.fromiter((_op_depth(machine, o) for o in ops), dtype=float, count=len(paths))
-    work_kind = np.fromiter((_OP_KIND[o] for o in ops), dtype=np.int8, count=len(paths))
-    work_kind[work_kind == DRILL] = CUT
-    pts = placement.apply(np.concatenate([np.asarray(p.coords, float).reshape(-1, 2) for p in paths]))
-    first = np.concatenate([[0], np.cumsum(n_pts)[:-1]])
-    last = first + n_pts - 1
-    n_work = n_pts - 1
-    rows = 3 + n_work
-    row0 = np.concatenate([[0], np.cumsum(rows)[:-1]])
-    total = int(rows.sum())
-    start = np.empty((total, 3))
-    end = np.empty((total, 3))
-    kind = np.empty(total, dtype=np.int8)
-    feed = np.empty(total)
-    if start_xy is None:
-        start_xy = (machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0])
-    prev_end = np.empty((len(paths), 2))
-    prev_end[0] = start_xy
-    prev_end[1:] = pts[last[:-1]]
-    tr = row0
-    start[tr, :2], start[tr, 2] = prev_end, safe_z
-    end[tr, :2], end[tr, 2] = pts[first], safe_z
-    kind[tr], feed[tr] = TRAVEL, t.travel_feed_mm_s
-    pl = row0 + 1
-    start[pl, :2], start[pl, 2] = pts[first], safe_z
-    end[pl, :2], end[pl, 2] = pts[first], work_z
-    kind[pl] = np.where(is_drill, DRILL, PLUNGE)
-    feed[pl] = t.plunge_feed_mm_s
-    path_of_stroke = np.repeat(np.arange(len(paths)), n_work)
-    k = np.arange(int(n_work.sum())) - np.repeat(np.cumsum(n_work) - n_work, n_work)
-    wr = np.repeat(row0 + 2, n_work) + k
-    a = np.repeat(first, n_work) + k
-    start[wr, :2], start[wr, 2] = pts[a], work_z[path_of_stroke]
-    end[wr, :2], end[wr, 2] = pts[a + 1], work_z[path_of_stroke]
-    kind[wr], feed[wr] = work_kind[path_of_stroke], t.print_feed_mm_s
-    rt = row0 + rows - 1
-    start[rt, :2], start[rt, 2] = pts[last], work_z
-    end[rt, :2], end[rt, 2] = pts[last], safe_z
-    kind[rt], feed[rt] = RETRACT, t.travel_feed_mm_s
-    source = np.repeat(np.arange(len(paths), dtype=np.int32), rows)
+    safe = t.surface_z_mm + t.pen_up_mm
+    work_z = {"print": t.surface_z_mm + t.pen_down_mm, "isolate": t.surface_z_mm - t.cut_depth_mm,
+              "outline": t.surface_z_mm - t.outline_depth_mm, "drill": t.surface_z_mm - t.drill_depth_mm}
+    stroke = {"print": PRINT, "isolate": CUT, "outline": CUT, "drill": CUT}  # a slot is routed along
+    here = start_xy if start_xy is not None else (machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0])
+    rows = []  # (start, end, kind, feed, source)
+    for i, p in enumerate(paths):
+        xy = placement.apply(np.asarray(p.coords, float).reshape(-1, 2))
+        z = work_z[p.op]
+        rows.append(((here[0], here[1], safe), (*xy[0], safe), TRAVEL, t.travel_feed_mm_s, i))
+        rows.append(((*xy[0], safe), (*xy[0], z), DRILL if p.op == "drill" else PLUNGE, t.plunge_feed_mm_s, i))
+        rows += [((*a, z), (*b, z), stroke[p.op], t.print_feed_mm_s, i) for a, b in zip(xy[:-1], xy[1:])]
+        rows.append(((*xy[-1], z), (*xy[-1], safe), RETRACT, t.travel_feed_mm_s, i))
+        here = xy[-1]
+    start = np.array([r[0] for r in rows], float)
+    end = np.array([r[1] for r in rows], float)
     keep = np.linalg.norm(end - start, axis=1) > 1e-9
-    return Moves(start[keep], end[keep], kind[keep], feed[keep], source[keep], np.full(total, np.inf)[keep],
-                 np.zeros(total)[keep], [p.source for p in paths])
+    n = int(keep.sum())
+    return Moves(start[keep], end[keep], np.array([r[2] for r in rows], np.int8)[keep],
+                 np.array([r[3] for r in rows], float)[keep], np.array([r[4] for r in rows], np.int32)[keep],
+                 np.full(n, np.inf), np.zeros(n), [p.source for p in paths])
 
 
 def assert_same_moves(got, want):
@@ -238,7 +216,7 @@ def random_paths(rng, n, empty=True, near=True):
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_paths_to_moves_matches_the_old_implementation(seed):
+def test_paths_to_moves_matches_the_row_by_row_statement(seed):
     from dataclasses import replace
 
     from pcbgantry.moves import paths_to_moves
@@ -254,18 +232,18 @@ def test_paths_to_moves_matches_the_old_implementation(seed):
             for start in (None, (0.0, 0.0), tuple(paths[0].coords[0])):
                 with np.errstate(invalid="ignore"):
                     assert_same_moves(paths_to_moves(paths, machine, pl, start),
-                                      reference_paths_to_moves(paths, machine, pl, start))
+                                      rows_by_spec(paths, machine, pl, start))
     # one path, non-finite points (their moves have no length to numpy's norm: they are dropped)
-    assert_same_moves(paths_to_moves(paths[:1], m, Placement()), reference_paths_to_moves(paths[:1], m, Placement()))
+    assert_same_moves(paths_to_moves(paths[:1], m, Placement()), rows_by_spec(paths[:1], m, Placement()))
     bad = [replace(p, coords=np.where(rng.random(p.coords.shape) < 0.2, np.nan, p.coords)) for p in paths[:40]]
     bad[3] = replace(bad[3], coords=np.full_like(bad[3].coords, np.inf))
     with np.errstate(invalid="ignore"):
-        assert_same_moves(paths_to_moves(bad, m, Placement()), reference_paths_to_moves(bad, m, Placement()))
+        assert_same_moves(paths_to_moves(bad, m, Placement()), rows_by_spec(bad, m, Placement()))
     # integer and float32 coordinates, a list of lists
     odd = [replace(p, coords=np.round(p.coords).astype(np.int64)) for p in paths[:20]]
     odd += [replace(p, coords=p.coords.astype(np.float32)) for p in paths[20:40]]
     odd += [replace(paths[40], coords=paths[40].coords.tolist())]
-    assert_same_moves(paths_to_moves(odd, m, Placement()), reference_paths_to_moves(odd, m, Placement()))
+    assert_same_moves(paths_to_moves(odd, m, Placement()), rows_by_spec(odd, m, Placement()))
 
 
 def test_paths_to_moves_table_is_continuous_and_drops_only_empty_rows():
@@ -280,43 +258,41 @@ def test_paths_to_moves_table_is_continuous_and_drops_only_empty_rows():
     assert len(mv) < n_rows  # some rows had no length (the generator makes them)
 
 
-def corpus_plan_checked(files, mode, monkeypatch):
-    """Run a plan with every paths_to_moves call checked against the old implementation."""
-    import pcbgantry.job as J
-    from pcbgantry.job import PlanOptions, run_plan
-    from pcbgantry.machine import from_dict
-
-    calls = []
-    real = J.paths_to_moves
-
-    def checked(paths, machine, placement, start_xy=None):
-        got = real(paths, machine, placement, start_xy)
-        assert_same_moves(got, reference_paths_to_moves(paths, machine, placement, start_xy))
-        for pl in (Placement((1.5, -2.0), True), Placement((0.25, 0.5))):
-            assert_same_moves(real(paths, machine, pl, start_xy),
-                              reference_paths_to_moves(paths, machine, pl, start_xy))
-        calls.append(len(paths))
-        return got
-
-    monkeypatch.setattr(J, "paths_to_moves", checked)
-    m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}},
-                  base=default_machine())
-    run_plan([str(f) for f in files], m, PlanOptions(mode=mode, coverage="off"))
-    return calls
+GOLDEN = FsPath(__file__).resolve().parent / "data" / "golden"
+_spec = importlib.util.spec_from_file_location("make_golden", GOLDEN / "make_golden.py")
+G = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(G)  # the corpus jobs and what is recorded of them, shared with the generator
+CORPUS_GOLDEN = json.loads((GOLDEN / "corpus_plans.json").read_text())
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["print", "isolate"])
-def test_paths_to_moves_matches_the_old_implementation_on_corpus_boards(corpus, mode, monkeypatch):
-    files = [corpus("arduino-shield/arduino-shield-F_Cu.gbr"), corpus("arduino-shield/arduino-shield-B_Cu.gbr"),
-             corpus("arduino-shield/arduino-shield-Edge_Cuts.gbr"), corpus("arduino-shield/arduino-shield.drl"),
-             corpus("kicad-older/chibi_2024-F.Cu.gbr")]
-    calls = corpus_plan_checked(files, mode, monkeypatch)
-    assert len(calls) >= 3 and min(calls) > 0
+@pytest.mark.parametrize("key", sorted(CORPUS_GOLDEN))
+def test_moves_of_corpus_boards_match_golden(key):
+    """The move table of real boards planned end to end against the recorded one
+    (tests/data/golden/corpus_plans.json; a deliberate change of the moves regenerates it)."""
+    name, mode = key.split("/")
+    job = G.run_corpus_job(name, mode)
+    want = CORPUS_GOLDEN[key]
+    _assert_connected(job.moves)
+    assert np.all(job.moves.length > 1e-9)
+    for lj, w in zip(job.layers, want["layers"]):
+        what = f"{key} {w['file']}"
+        assert (lj.n_paths, lj.travel["travel_before_mm"]) == (
+            w["n_paths"], pytest.approx(w["travel"]["travel_before_mm"], rel=1e-12)), \
+            f"{what}: the toolpaths changed (not the moves made of them)"
+        rows = slice(lj.first_move, lj.first_move + lj.n_moves)
+        kinds = np.bincount(job.moves.kind[rows], minlength=len(KIND_CODES))
+        assert {KIND_CODES_INV[k]: int(c) for k, c in enumerate(kinds) if c} == w["kinds"], what
+        # one travel, plunge and retract per path; (a drill hit: its plunge is the drill stroke)
+        assert kinds[KIND_CODES["retract"]] == lj.n_paths and kinds[KIND_CODES["travel"]] <= lj.n_paths, what
+        assert (lj.first_move, lj.n_moves) == (w["first_move"], w["n_moves"]), what
+        assert G.moves_digest(job.moves, rows) == w["moves_digest"], what
+    assert len(job.layers) == len(want["layers"]) and len(job.moves) == want["n_moves"]
+    assert G.moves_digest(job.moves) == want["moves_digest"]
 
 
-def reference_check_travel(moves, machine):
-    """check_travel as it was: every row tested."""
+def rows_outside(moves, machine):
+    """The rows with a value outside the travel (by more than 1e-9 mm) or not finite."""
     if not len(moves):
         return
     lo = np.array([a.travel_mm[0] for a in machine.axes])
@@ -345,31 +321,38 @@ def test_travel_check_finds_every_bad_value_wherever_it_is(n):
         mv = _moves(lo + rng.random((n + 1, 3)) * (hi - lo))
         mv.start, mv.end = mv.start.copy(), mv.end.copy()  # (_moves shares their rows)
         getattr(mv, col)[row, ax] = val
-        assert len(reference_check_travel(mv, m)) == 1
+        assert len(rows_outside(mv, m)) == 1  # (the test made one bad row)
         with pytest.raises(InputError) as e:
             check_travel(mv, m)
         assert f"move {row} " in e.value.message
 
 
-def test_column_bounds_against_numpy():
-    from pcbgantry.moves import _column_bounds
+@pytest.mark.parametrize("n", [1, 7, 256, 257, 513, 3000])
+def test_travel_check_on_non_contiguous_columns(n):
+    """Moves whose start and end are strided views (rows of a wider array): every bad value is
+    still found, in the first, a middle and the last row (blocks and remainder of the bounds pass)."""
+    m = default_machine()
+    lo = np.array([a.travel_mm[0] for a in m.axes])
+    hi = np.array([a.travel_mm[1] for a in m.axes])
+    rng = np.random.default_rng(n)
+    for row in sorted({0, n // 2, n - 1}):
+        for col in ("start", "end"):
+            ax = (row + (col == "end")) % 3
+            for val in (np.nan, hi[ax] + 1e-6, lo[ax] - 1e-3):
+                wide = lo + rng.random((n, 6, 3)) * (hi - lo)
+                mv = Moves(wide[:, 0], wide[:, 3], np.full(n, KIND_CODES["travel"], np.int8), np.full(n, 10.0),
+                           np.arange(n, dtype=np.int32), np.full(n, np.inf), np.zeros(n),
+                           [f"b.gbr:{i + 1}" for i in range(n)])
+                assert n == 1 or not mv.start.flags.c_contiguous
+                check_travel(mv, m)
+                getattr(mv, col)[row, ax] = val  # (a view: writes the wide array)
+                assert len(rows_outside(mv, m)) == 1
+                with pytest.raises(InputError) as e:
+                    check_travel(mv, m)
+                assert f"move {row} " in e.value.message
 
-    rng = np.random.default_rng(2)
-    for n in (1, 7, 256, 257, 513, 3000):
-        a = rng.normal(size=(n, 3)) * 100
-        mn, mx = _column_bounds(a)
-        assert np.array_equal(mn, a.min(axis=0)) and np.array_equal(mx, a.max(axis=0))
-        a[rng.integers(0, n), rng.integers(0, 3)] = np.nan
-        mn, mx = _column_bounds(a)
-        assert np.array_equal(np.isnan(mn), np.isnan(a.min(axis=0)))
-        assert np.array_equal(np.isnan(mx), np.isnan(a.max(axis=0)))
-        # a non-contiguous (N, 3) view
-        b = rng.normal(size=(n, 6))[:, ::2]
-        mn, mx = _column_bounds(b)
-        assert np.array_equal(mn, b.min(axis=0)) and np.array_equal(mx, b.max(axis=0))
 
-
-def test_concat_and_take_as_before():
+def test_concat_and_take():
     rng = np.random.default_rng(4)
     a = _moves(rng.random((50, 3)) * 10)
     b = _moves(rng.random((30, 3)) * 10)
