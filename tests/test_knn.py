@@ -30,7 +30,8 @@ def brute(p, q, k):
 
 @pytest.fixture(params=["grid", "auto"])
 def mode(request, monkeypatch):
-    """'grid' forces the grid code path even for tiny inputs (no brute-force shortcut)."""
+    """'grid' forces the grid code path even for tiny inputs (no brute-force shortcut): the
+    internal size thresholds are set to 0 because these inputs are too small to reach it."""
     if request.param == "grid":
         monkeypatch.setattr(K, "BRUTE_MAX", 0)
         monkeypatch.setattr(K, "BRUTE_QUERIES", 0)
@@ -127,25 +128,30 @@ def test_large_uniform_matches_ckdtree():
 
 def test_clustered_worst_case_falls_back_to_ckdtree(monkeypatch):
     # everything in one cell but a far outlier (which sizes the cells): candidate counts would be
-    # quadratic; past the budget knn hands over to cKDTree
+    # quadratic; past the budget knn hands over to cKDTree (documented: scipy imported only then,
+    # which a fresh process shows; the answer is the brute force's either way)
+    code = ("import sys, numpy as np\n"
+            "from pcbgantry.toolpath.knn import knn\n"
+            "rng = np.random.default_rng(1)\n"
+            "knn(rng.random((3000, 2)) * 50, 6)\n"
+            "print('scipy.spatial' in sys.modules)\n"
+            "knn(np.r_[rng.random((3000, 2)) * 1e-3, [[1e3, 1e3]]], 6)\n"
+            "print('scipy.spatial' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.split() == ["False", "True"]
     rng = np.random.default_rng(1)
     p = np.r_[rng.random((3000, 2)) * 1e-3, [[1e3, 1e3]]]
-    called = []
-    real = K._ckdtree_fill
-    monkeypatch.setattr(K, "_ckdtree_fill", lambda *a: (called.append(len(a[2])), real(*a)))
     d, i = knn(p, 6)
-    assert called and called[0] == len(p)
     bd, bi = brute(p, p, 6)
     np.testing.assert_array_equal(d, bd)
     # (ties: the only ones here would be at the k-th place, which cKDTree picks)
     np.testing.assert_array_equal(i, bi)
-    # a tiny budget forces the fallback on any input, with the same answer (ties too)
+    # a tiny budget forces the fallback on any input, with the same answer (ties too); the
+    # knobs are internal, set here only to reach the fallback on small inputs
     monkeypatch.setattr(K, "BUDGET_MIN", 0)
     monkeypatch.setattr(K, "BRUTE_MAX", 0)
     for q in (rng.random((500, 2)), np.round(rng.random((500, 2)) * 4)):
-        called.clear()
         d, i = knn(q, 5, budget_per_query=0)
-        assert called
         bd, bi = brute(q, q, 5)
         np.testing.assert_array_equal(d, bd)
         np.testing.assert_array_equal(i, bi)
@@ -173,6 +179,7 @@ def test_cells_finer_than_rounding():
 )
 def test_hypothesis_integer_lattices(pts, qs, k, scale):
     # small integer coordinates: ties everywhere; the grid path must still order them by index
+    # (the internal brute-force thresholds set to 0 so these small inputs take the grid path)
     p = np.array(pts, float) * scale
     q = np.array(qs, float) * scale
     old = K.BRUTE_MAX, K.BRUTE_QUERIES
@@ -199,7 +206,7 @@ def nearest_alive_brute(xy, alive, q):
 @pytest.mark.parametrize("tree", [False, True], ids=["grid", "k-d tree"])
 @pytest.mark.parametrize("kind", ["uniform", "duplicates", "clustered", "collinear"])
 def test_nearest_alive_against_brute_force(kind, tree, monkeypatch):
-    if tree:  # what crowded cells get
+    if tree:  # what crowded cells get (internal threshold, lowered so every cell counts as crowded)
         monkeypatch.setattr(NearestAlive, "CROWDED", -1.0)
     rng = np.random.default_rng(len(kind))
     n = 600
