@@ -691,7 +691,7 @@ class _Parser:
             raise self.err(f"canned cycle {_gname(code)} without an R plane")
         if self.cycle_z is None:
             raise self.err(f"canned cycle {_gname(code)} without a Z depth")
-        feed = self.need_feed()
+        self.need_feed()  # a canned cycle feeds: refused without a feed rate
         reps = int(w.get("L", 1))
         if reps != w.get("L", 1) or reps < 0:
             raise self.err("L must be a whole number of repeats")

@@ -299,13 +299,12 @@ def _erode_one(poly, d: float, quad_segs: int):
     of the pieces merges them into a band of few vertices, so time and memory stay about
     linear in the vertices. (The same area as GEOS's erosion up to the arcs' flattening.)"""
     rings = [np.asarray(poly.exterior.coords)] + [np.asarray(r.coords) for r in poly.interiors]
-    pieces, owner = [], []
+    pieces = []
     for r in rings:
         k = len(r) - 1  # segments of the closed ring
         if k < 1:
             continue
-        starts = np.arange(0, k, ERODE_CHUNK)
-        for j, s0 in enumerate(starts):
+        for s0 in range(0, k, ERODE_CHUNK):
             pieces.append(r[s0:min(s0 + ERODE_CHUNK, k) + 1])
     if not pieces:
         return shapely.Polygon()
