@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import shapely
 
-from pcbgantry.board import gerber as gmod
+from pcbgantry.board.gerber import pygerber_backend
 from pcbgantry.board import limits
 from pcbgantry.board.gcode import parse_gcode
 from pcbgantry.board.gerber import read_gerber
@@ -70,7 +70,7 @@ def _macro_file(tmp_path, n: int) -> str:
 
 
 def test_pygerber_macro_beyond_limit_is_refused(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(gmod, "PYGERBER_MAX_MACRO_PRIMITIVES", 10)
+    monkeypatch.setattr(pygerber_backend, "PYGERBER_MAX_MACRO_PRIMITIVES", 10)
     path = _macro_file(tmp_path, 20)
     with pytest.raises(InputError, match="20 primitives") as e:
         read_gerber(path, backend="pygerber")

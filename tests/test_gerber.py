@@ -554,6 +554,8 @@ def test_dark_area_agrees_with_gerbv(rel, tmp_path):
 # ------------------------------------------------------------- fast path, split union (issue 2)
 
 from pcbgantry.board import gerber as gmod  # noqa: E402
+from pcbgantry.board.gerber import canvas as gcanvas  # noqa: E402
+from pcbgantry.board.gerber import gerbonara_parser as gparser  # noqa: E402
 
 
 def _features(path: str, fast: bool):
@@ -762,7 +764,7 @@ def test_split_union_gives_the_same_polygons(tmp_path, monkeypatch, pour):
     split = read_gerber(p)
     again = read_gerber(p)  # the same order every time (fixed halves)
     assert shapely.equals_exact(split.dark, again.dark, 0) and shapely.equals_exact(split.pads, again.pads, 0)
-    monkeypatch.setattr(gmod, "SPLIT_UNION_MIN", 10**9)
+    monkeypatch.setattr(gcanvas, "SPLIT_UNION_MIN", 10**9)
     one = read_gerber(p)
     for a, b in ((split.dark, one.dark), (split.pads, one.pads)):
         assert a.is_valid and a.area == pytest.approx(b.area, rel=1e-12)
@@ -940,7 +942,7 @@ RUN_SNIPPETS = {  # runs of XnYnD0n around everything that changes what the fast
 @pytest.mark.parametrize("run_min", [2, 16])
 @pytest.mark.parametrize("name", list(RUN_SNIPPETS))
 def test_runs_match_gerbonara_on_snippets(tmp_path, monkeypatch, name, run_min):
-    monkeypatch.setattr(gmod, "_SCAN", gmod._scan_re(run_min))
+    monkeypatch.setattr(gparser, "_SCAN", gparser._scan_re(run_min))
     for header in (HEADER_MM, HEADER_IN):
         assert_same_features(write(tmp_path, RUN_SNIPPETS[name], header=header))
 
@@ -981,12 +983,12 @@ def test_runs_match_gerbonara_on_random_statements(tmp_path, stmts, header, run_
     """Random runs broken by random context changes: reading runs as arrays finds what
     gerbonara's own statement code finds, statement for statement."""
     body = "%ADD10C,0.1*%\n%ADD11R,0.2X0.3*%\n%ADD12C,0*%\nD10*\n" + "".join(stmts)
-    scan = gmod._SCAN
+    scan = gparser._SCAN
     try:
-        gmod._SCAN = gmod._scan_re(run_min)
+        gparser._SCAN = gparser._scan_re(run_min)
         assert_same_features(write(tmp_path, body, header=header))
     finally:
-        gmod._SCAN = scan
+        gparser._SCAN = scan
 
 
 def test_translated_flashes_are_transform_copies():

@@ -15,6 +15,7 @@ import shapely
 
 from conftest import ROOT, corpus_file
 from pcbgantry.board import gerber as gmod
+from pcbgantry.board.gerber import canvas as gcanvas
 from pcbgantry.board.gerber import read_gerber
 from pcbgantry.board.layer import Layer
 from test_gerber import CORPUS_GERBERS, _grid_board, c, write
@@ -149,7 +150,7 @@ def test_synthetic_board_split_union(tmp_path):
     for pour in (False, True):
         p = _grid_board(tmp_path, 1500, pour)
         layer = read_gerber(p)
-        assert sum(len(g) for _, g in layer.dark_runs) >= gmod.SPLIT_UNION_MIN
+        assert sum(len(g) for _, g in layer.dark_runs) >= gcanvas.SPLIT_UNION_MIN
         check_layer(layer)
         assert_same_area(layer.pads, pads_painted(p, layer))
 
@@ -191,10 +192,10 @@ def _clear_board(tmp_path, n: int) -> str:
 @pytest.mark.parametrize("n, split", [(20, None), (300, 100)])
 def test_clear_runs_lazy_union_is_the_painting(tmp_path, monkeypatch, n, split):
     if split:  # big runs split in halves without a big board
-        monkeypatch.setattr(gmod, "SPLIT_UNION_MIN", split)
+        monkeypatch.setattr(gcanvas, "SPLIT_UNION_MIN", split)
     p = _clear_board(tmp_path, n)
     layer = read_gerber(p)
-    assert max(len(g) for _, g in layer.dark_runs) >= gmod.SPLIT_UNION_MIN or n == 20
+    assert max(len(g) for _, g in layer.dark_runs) >= gcanvas.SPLIT_UNION_MIN or n == 20
     assert layer.has_clear and [d for d, _ in layer.dark_runs] == [True, False, True, False]
     check_layer(layer)
     # the unions the reader made for the pads are the ones the lazy union would make
@@ -245,7 +246,7 @@ def test_layer_given_its_dark_area():
 
 @pytest.mark.parametrize("computed", [False, True])
 def test_pickle_with_and_without_the_union(tmp_path, monkeypatch, computed):
-    monkeypatch.setattr(gmod, "SPLIT_UNION_MIN", 500)  # the 300-trace board's clear run is split
+    monkeypatch.setattr(gcanvas, "SPLIT_UNION_MIN", 500)  # the 300-trace board's clear run is split
     for p in (_clear_board(tmp_path, 20), _clear_board(tmp_path, 300),
               str(corpus_file("kicad-older/chibi_2024-F.Cu.gbr"))):
         layer = read_gerber(p)

@@ -1,0 +1,133 @@
+"""Gerber (RS-274X) reader: a parser backend finds the graphics objects, one builder makes the Layer.
+
+Two backends sit behind ``read_gerber``: gerbonara (default; fast and reads many CAD dialects) and
+pygerber (its Parser2 command buffer; slower and stricter). Both feed the same ``_Features``
+collector (everything in mm, arcs already flattened), so the geometry, the polarity rules and the
+draw centrelines are built by one piece of code and the two backends cross-check each other.
+With gerbonara, plain coordinate statements (D01/D02/D03 with X/Y/I/J) take a fast path in our
+parser subclass that keeps gerbonara's state as gerbonara would and hands ``_Features`` numbers
+instead of graphics objects; everything else is gerbonara's own code (tests compare the two).
+Long runs of XnYnD0n statements are read a stretch at a time with numpy (``_fast_run``).
+
+Geometry is built with shapely 2 array functions: strokes (chained draws of one aperture) are
+buffered per aperture, flashes are copies of one template per aperture, and the primitives are
+kept per polarity run (``Layer.dark_runs``). The pad area (flashes and regions; printing needs
+it at once) is made here; the dark area (everything) only when it is asked for (``Layer.dark``,
+``paint_runs``): it is most of a read's time and printing does not need it. Either way each run
+of same-polarity objects is merged by one (disjoint-subset) union, a big run in two halves that
+do not touch on two threads; a clear run is then subtracted from what was drawn before it (file
+order). The image so far is kept as disjoint polygons with boxes (``_Canvas``), so each later
+run only touches its neighbourhood and files that switch polarity thousands of times stay fast.
+
+The package's modules, one per concern: ``shapes`` (apertures, macro primitives, arcs to
+shapely), ``features`` (what a parser found; limits checks), ``build`` (the geometry builder),
+``canvas`` (polarity painting and unions), ``gerbonara_parser`` (the parser subclass and its fast
+path), ``gerbonara_backend``, ``pygerber_backend``; ``read_gerber`` is here.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from ...errors import InputError
+from ..detect import looks_like_gerber
+from ..layer import Layer
+from .build import _build, _translated
+from .canvas import (_Canvas, _components, _grid_cell, _halves, _Parts, _run_pads_union, _run_union, _union,
+                     paint_runs)
+from .features import _Features, _check_standard_aperture, _check_step_repeat, _truncated
+from .gerbonara_backend import _GerbonaraSink, _gerbonara_aperture, _gerbonara_macro_shape, _read_gerbonara
+from .gerbonara_parser import _gerbonara_parser_class, _run_statements, _scan_re, _shifted
+from .pygerber_backend import _pygerber_bounds, _read_pygerber
+from .shapes import MAX_ARC_SEGMENTS, _Aperture, _polygonal, arc_segment_count, circle_quad_segs, flatten_arc
+
+# Re-exported for the modules and tests that import them from here. Constants read at call time
+# (SPLIT_UNION_MIN, _SCAN, PYGERBER_MAX_*) are not: patch them in the module that uses them
+# (canvas, gerbonara_parser, pygerber_backend).
+__all__ = [
+    "BACKENDS", "MAX_ARC_SEGMENTS", "read_gerber", "paint_runs", "arc_segment_count", "circle_quad_segs",
+    "flatten_arc", "_Aperture", "_Canvas", "_Features", "_GerbonaraSink", "_Parts", "_build",
+    "_check_standard_aperture", "_check_step_repeat", "_components", "_gerbonara_aperture",
+    "_gerbonara_macro_shape", "_gerbonara_parser_class", "_grid_cell", "_halves", "_polygonal",
+    "_pygerber_bounds", "_read_gerbonara", "_read_pygerber", "_read_text", "_run_pads_union",
+    "_run_statements", "_run_union", "_scan_re", "_shifted", "_translated", "_truncated", "_union",
+]
+
+
+BACKENDS = ("gerbonara", "pygerber")
+
+
+_EOF = re.compile(r"M0?[02]\s*\*")
+
+
+def _tell(progress, fraction: float, message: str) -> None:
+    """Report a stage to a plain ``f(fraction, message)``; a ``progress.Progress`` (told the
+    characters parsed as the parse goes) gets a stage of its own for building the geometry."""
+    if progress is None:
+        return
+    if not hasattr(progress, "set"):
+        progress(fraction, message)
+    elif fraction == 0.5:
+        progress.stage(message[:22])
+
+
+def _read_text(path: str) -> str:
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise InputError("no such file", path) from None
+    except OSError as e:
+        raise InputError(f"cannot read file: {e.strerror}", path) from None
+    if b"\x00" in data[:4096]:
+        raise InputError("not a Gerber file (binary data)", path, 1)
+    return data.decode("utf-8", errors="replace")
+
+
+def read_gerber(path: str, backend: str = "gerbonara", chord_tol_mm: float = 0.002,
+                progress=None, lenient: bool = False) -> Layer:
+    """Read a Gerber file into a Layer (mm): dark area (its primitives by polarity run; their
+    union when first used), pad area, draw centrelines with widths.
+
+    ``backend`` is "gerbonara" (default) or "pygerber". ``chord_tol_mm`` is the largest distance
+    of a chord from its arc (arcs of draws and regions, GRBL's segment rule) and of a circle's
+    polygon from the circle. ``progress`` (a ``progress.Progress``, told the characters parsed,
+    with ``set``, or ``f(fraction, message)``, told of the stages). Geometry the parser cannot
+    read (a draw with a stray byte) is an InputError at its line unless ``lenient``: then it is
+    skipped, each statement listed in the warnings.
+    Raises InputError (file, line) for missing, garbage, truncated or unparsable files.
+    """
+    path = str(path)
+    if backend not in BACKENDS:
+        raise InputError(f"unknown Gerber backend {backend!r} (choose from {', '.join(BACKENDS)})", path)
+    if not chord_tol_mm > 0:
+        raise InputError(f"chord tolerance must be positive, not {chord_tol_mm}", path)
+    text = _read_text(path)
+    if not looks_like_gerber(text):
+        raise InputError("not a Gerber file: no %FS/%MO/%AD statements or D-codes found", path, 1)
+    if not _EOF.search(text):
+        # checked before parsing so both backends say the same thing about a file cut short
+        raise _truncated(path, text)
+    _tell(progress, 0.0, f"parsing {Path(path).name} with {backend}")
+    f = _Features(path, chord_tol_mm)
+    if backend == "gerbonara":
+        units = _read_gerbonara(path, text, f, lenient=lenient, progress=progress if hasattr(progress, "set") else None)
+    else:
+        units = _read_pygerber(path, text, f)
+    _tell(progress, 0.5, f"geometry {Path(path).name}")
+    runs, pads, draws, unions, dark = _build(f)
+    warns = list(dict.fromkeys(f.warnings))  # keep order, drop repeats
+    if len(warns) > 20:
+        warns = warns[:20] + [f"... and {len(warns) - 20} more parser warnings"]
+    if f.capped_arcs:
+        warns.append(f"{f.capped_arcs} arcs needed more than {MAX_ARC_SEGMENTS} chords and were "
+                     "capped (chord error above tolerance)")
+    if not len(draws) and pads.is_empty:  # no draws, so no strokes: the dark area is the pads'
+        warns.append("empty layer: no dark area and no draws")
+    warns += f.skipped
+    _tell(progress, 1.0, "done")
+    return Layer(
+        path=path, kind="gerber", role="other", units=units, dark=dark, pads=pads, draws=draws,
+        n_draws=f.counts["draws"], n_flashes=f.counts["flashes"], n_regions=f.counts["regions"],
+        backend=backend, warnings=warns, dark_runs=runs, unions=unions,
+    )
