@@ -1,0 +1,37 @@
+"""Simulated CiA 402 drives: one per node, an SDO server over the EDS, PDOs, CSP on SYNC, axis dynamics.
+
+Why not canopen's LocalNode: it does not keep PDO data and the object dictionary in step and has no
+SYNC consumer, and a CSP drive is exactly "latch on RPDO, act on SYNC". So the drive here parses
+the shipped EDS with ``canopen.objectdictionary.import_od`` (types, access, defaults) and does the
+SDO server, PDO glue, NMT and heartbeat itself, over one python-can bus.
+
+Entry points:
+
+- ``DriveSimulator(bus, nodes, machine, motor_model)`` with ``.run(stop_event)`` (blocking) or
+  ``.start()`` / ``.stop()`` (a thread). One receive loop serves every node of the process.
+- ``run_drive_sim(bus, nodes, machine, motor_model, stop_event)``: what ``pcbgantry drive-sim``
+  calls; returns when ``stop_event`` is set (the CLI sets it on SIGINT/SIGTERM).
+
+SYNC watchdog: a drive in CSP, Operation enabled, with a communication cycle period 0x1006 set
+faults (EMCY 0x8100, CiA 301 communication error; reaction by 0x6007) when no SYNC came for
+``sync_timeout_periods`` periods, judged when nothing is waiting in its receive queue.
+
+Axis dynamics sit behind one small protocol, ``AxisModel.step(target_m, dt) -> (pos_m, vel_m_s,
+torque_Nm)``, built in one place, ``make_axis_model``. The direct-dynamics simulator of
+``pcbgantry.dynamics`` plugs in there by name ("dynamics").
+
+Modules: ``axis`` (the axis models), ``od`` (object dictionary keys), ``cia402`` (the state machine
+and the CSP motion), ``sdo`` (the SDO server), ``node`` (``DriveNode``: NMT, heartbeat, EMCY, PDOs,
+SYNC and its watchdog), ``sim`` (``DriveSimulator``, ``run_drive_sim``: the bus loop).
+"""
+
+from .axis import (AXIS_MODELS, AxisModel, AxisModelFactory, AxisParams, ServoAxis, StepperAxis,
+                   make_axis_model)
+from .node import SYNC_TIMEOUT_PERIODS, DriveNode
+from .sdo import SdoAbort
+from .sim import DriveSimulator, run_drive_sim
+
+__all__ = [
+    "AXIS_MODELS", "AxisModel", "AxisModelFactory", "AxisParams", "DriveNode", "DriveSimulator",
+    "SYNC_TIMEOUT_PERIODS", "SdoAbort", "ServoAxis", "StepperAxis", "make_axis_model", "run_drive_sim",
+]
