@@ -23,7 +23,7 @@ from pcbgantry.inputs import expand_paths
 from pcbgantry.job import PlanOptions, run_plan
 from pcbgantry.machine import default_machine
 from pcbgantry.moves import gcode_to_moves, home_mm
-from pcbgantry.movetable import KIND_CODES, Moves
+from pcbgantry.movetable import KIND_CODES
 from pcbgantry.planner import plan_moves
 from pcbgantry.trajectory import sample
 

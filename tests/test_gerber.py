@@ -4,7 +4,6 @@ two backends (gerbonara, pygerber) and gerbv cross-checking each other on the re
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import subprocess
 from pathlib import Path

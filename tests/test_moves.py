@@ -2,7 +2,6 @@
 
 import importlib.util
 import json
-import math
 from pathlib import Path as FsPath
 
 import numpy as np

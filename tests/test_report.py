@@ -11,9 +11,8 @@ import pytest
 from conftest import SAMPLES
 from pcbgantry.analysis import analyse
 from pcbgantry.plandir import load_plan_dir
-from pcbgantry.errors import InputError
 from pcbgantry.job import PlanOptions, run_plan
-from pcbgantry.machine import default_machine, from_dict
+from pcbgantry.machine import default_machine
 
 BLINKY = SAMPLES / "blinky"
 TOP = [BLINKY / "blinky-F_Cu.gbr", BLINKY / "blinky-Edge_Cuts.gbr"]

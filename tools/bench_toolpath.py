@@ -140,8 +140,6 @@ def bench_print(files: list[str], n_traces: int, pen: float, reps: int) -> None:
     import bench_plan
     from pcbgantry.board.gerber import read_gerber
 
-    import matplotlib.backends.backend_agg  # noqa: F401 - imported before the timings
-
     files = list(files)
     if n_traces:
         tmp = FsPath(tempfile.mkdtemp()) / f"synthetic-{n_traces}.gbr"
