@@ -50,3 +50,30 @@ def require_system(what: str, problem: str | None) -> None:
     if os.environ.get("PCBGANTRY_REQUIRE_VM") == "1":
         pytest.fail(f"PCBGANTRY_REQUIRE_VM=1 and {msg}", pytrace=False)
     pytest.skip(msg)
+
+
+@pytest.fixture
+def drives():
+    """Simulated servo drives (nodes 1-3) on their own thread, on a python-can virtual channel
+    unique to the test; yields the channel name."""
+    import threading
+    import uuid
+
+    import can
+
+    from pcbgantry.can.drive import run_drive_sim
+    from pcbgantry.can.session import home_positions_mm
+    from pcbgantry.machine import default_machine
+
+    channel = f"drives-{uuid.uuid4().hex}"
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    stop = threading.Event()
+    m = default_machine()
+    th = threading.Thread(target=run_drive_sim, args=(bus, (1, 2, 3), m, "servo", stop),
+                          kwargs={"initial_mm": home_positions_mm(m)}, daemon=True)
+    th.start()
+    yield channel
+    stop.set()
+    th.join(10)
+    bus.shutdown()
+    assert not th.is_alive()

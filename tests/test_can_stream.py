@@ -466,7 +466,6 @@ def test_heartbeat_loss_stops_the_stream(rig):
 
 
 def test_the_dynamics_module_plugs_in_as_the_axis_model():
-    pytest.importorskip("pcbgantry.dynamics").AxisSimulator  # noqa: B018 - skip if absent
     ch = f"stream-{uuid.uuid4().hex}"
     sim_bus, host_bus = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
     try:

@@ -4,40 +4,17 @@ python-can's `virtual` interface (the SocketCAN path is in test_socketcan_vm.py)
 import json
 import re
 import sys
-import threading
 
 import cantools
 import numpy as np
-import pytest
 
 from conftest import SAMPLES
 from pcbgantry import cli
 from pcbgantry.can.dbc import make_dbc
-from pcbgantry.can.drive import run_drive_sim
-from pcbgantry.can.session import home_positions_mm
 from pcbgantry.job import PlanOptions, run_plan
 from pcbgantry.machine import default_machine
 
 DRILL = SAMPLES / "blinky" / "blinky-PTH.drl"
-
-
-@pytest.fixture
-def drives():
-    """Servo drives on their own thread, on a virtual channel unique to the test."""
-    import can
-
-    channel = f"cli-{threading.get_ident()}-{id(object())}"
-    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    stop = threading.Event()
-    m = default_machine()
-    th = threading.Thread(target=run_drive_sim, args=(bus, (1, 2, 3), m, "servo", stop),
-                          kwargs={"initial_mm": home_positions_mm(m)}, daemon=True)
-    th.start()
-    yield channel
-    stop.set()
-    th.join(10)
-    bus.shutdown()
-    assert not th.is_alive()
 
 
 def test_stream_board_file_ends_on_the_plan(tmp_path, drives, capsys):

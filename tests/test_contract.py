@@ -207,16 +207,21 @@ def test_a_write_that_fails_names_its_file_and_leaves_nothing(tmp_path):
     assert not (tmp_path / "new").exists()
 
 
+def _tmpfs(path: Path, options: str):
+    """A tmpfs mounted at ``path`` (made) with ``options``, unmounted afterwards. Mounting needs
+    root: elsewhere the test skips, as a user's machine cannot give it one."""
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs ({options}) here (needs root): {r.stderr.strip()}")
+    yield path
+    subprocess.run(["umount", str(path)], check=False)
+
+
 @pytest.fixture
 def small_tmpfs(tmp_path):
-    """A 200 KB tmpfs (needs root and mount)."""
-    mnt = tmp_path / "full"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(mnt)], capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here (needs root): {r.stderr.strip()}")
-    yield mnt
-    subprocess.run(["umount", str(mnt)], check=False)
+    """A 200 KB tmpfs: a full disk."""
+    yield from _tmpfs(tmp_path / "full", "size=200k")
 
 
 def test_disk_full_exits_1_naming_the_file(small_tmpfs, capsys):
@@ -229,13 +234,7 @@ def test_disk_full_exits_1_naming_the_file(small_tmpfs, capsys):
 
 @pytest.fixture
 def read_only_dir(tmp_path):
-    mnt = tmp_path / "ro"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(mnt)], capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a read-only tmpfs here (needs root): {r.stderr.strip()}")
-    yield mnt
-    subprocess.run(["umount", str(mnt)], check=False)
+    yield from _tmpfs(tmp_path / "ro", "ro,size=64k")
 
 
 @pytest.mark.parametrize("where", ["/proc", "/sys", "read-only"])

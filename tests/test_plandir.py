@@ -3,7 +3,6 @@ wrote (same moves, same timing), apply the timing options given and refuse the o
 
 import csv
 import json
-import threading
 
 import numpy as np
 import pytest
@@ -170,28 +169,6 @@ def test_a_bad_margin_is_refused(tmp_path, capsys):
     out = tmp_path / "out"
     assert main("plan", DRILL, "-o", out, "--margin", "1.5", "--quiet") == 2
     assert "margin" in capsys.readouterr().err and not out.exists()
-
-
-@pytest.fixture
-def drives():
-    """Servo drives on a virtual channel of their own (as in test_cli_can.py)."""
-    import can
-
-    from pcbgantry.can.drive import run_drive_sim
-    from pcbgantry.can.session import home_positions_mm
-
-    channel = f"plandir-{threading.get_ident()}-{id(object())}"
-    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    stop = threading.Event()
-    m = default_machine()
-    th = threading.Thread(target=run_drive_sim, args=(bus, (1, 2, 3), m, "servo", stop),
-                          kwargs={"initial_mm": home_positions_mm(m)}, daemon=True)
-    th.start()
-    yield channel
-    stop.set()
-    th.join(10)
-    bus.shutdown()
-    assert not th.is_alive()
 
 
 def test_stream_plan_dir_limit_by_motors_streams_the_limited_plan(tmp_path, drives, capsys):

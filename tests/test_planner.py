@@ -186,7 +186,8 @@ def test_lookahead_never_slower_than_rest():
 
 
 def test_durations_equal_ruckig_per_move():
-    ruckig = pytest.importorskip("ruckig")
+    import ruckig  # a test dependency (pyproject [test])
+
     rng = np.random.default_rng(4)
     mv = program(rng)
     m = default_machine()

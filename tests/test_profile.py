@@ -218,7 +218,8 @@ def test_infeasible_input_raises():
 
 
 def ruckig_durations(L, v0, v1, vmax, a):
-    ruckig = pytest.importorskip("ruckig")
+    import ruckig  # a test dependency (pyproject [test])
+
     otg = ruckig.Ruckig(1)
     inp = ruckig.InputParameter(1)
     traj = ruckig.Trajectory(1)
