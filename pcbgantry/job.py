@@ -19,8 +19,7 @@ from . import __version__
 from .board.layer import Layer
 from .errors import InputError
 from .machine import Machine, to_json_dict, to_toml
-from .moves import (Placement, check_travel, compute_placement, fill_parts, gcode_to_moves, join_parts,
-                    paths_to_moves)
+from .moves import Placement, check_travel, compute_placement, gcode_to_moves, join_parts, paths_to_moves
 from .movetable import GRID_DECIMALS, KIND_NAMES, Moves
 from .progress import Progress, null_progress
 
@@ -304,10 +303,9 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
     progress.finish()
     # one continuous motion: from home to the first part, and between parts that do not meet; a
     # program's axes it has not given yet are where the tool is (filled before the travel check)
-    parts = fill_parts(parts, machine)
-    moves, first_rows = join_parts(parts, machine)
-    for j, mv, first in zip(jobs, parts, first_rows):
-        j.first_move, j.n_moves = first, len(mv)
+    moves, rows = join_parts(parts, machine)
+    for j, (first, n) in zip(jobs, rows):
+        j.first_move, j.n_moves = first, n
     check_travel(moves, machine, locate=_travel_locator(jobs))
     moves = moves.on_grid()  # so moves.csv holds them exactly
     main = jobs[0].placement if jobs else compute_placement(bounds, machine, options.origin, options.offset, False)

@@ -134,28 +134,16 @@ def fill_unknown(part: Moves, at_mm: np.ndarray) -> Moves:
     return filled if keep.all() else filled.take(keep)
 
 
-def fill_parts(parts: Sequence[Moves], machine: Machine) -> list[Moves]:
-    """Every part with ``fill_unknown`` from where the tool is when it begins: home for the
-    first, the end of the part before for the others (what ``join_parts`` plans)."""
-    out = []
-    at = home_mm(machine)
-    for part in parts:
-        part = fill_unknown(part, at)
-        if len(part):
-            at = part.end[-1]
-        out.append(part)
-    return out
-
-
-def join_parts(parts: Sequence[Moves], machine: Machine) -> tuple[Moves, list[int]]:
+def join_parts(parts: Sequence[Moves], machine: Machine) -> tuple[Moves, list[tuple[int, int]]]:
     """A job's parts (layers, G-code programs) as one continuous move table: from home to the
     first part's first move, and wherever a part's first move does not start where the one
     before ended, the ``connecting_moves`` between them (source "home" for the first, "join"
     for the others). A part's unknown coordinates (a program before it gives an axis) are where
-    the tool is (``fill_parts``): such a part starts there and needs no connecting moves.
-    Returns the table and the row where each part's moves begin in it."""
+    the tool is (``fill_unknown``): such a part starts there and needs no connecting moves.
+    Returns the table and, per part, the row where its moves begin in it and how many they are
+    (filling may leave out a move that then goes nowhere)."""
     out: list[Moves] = []
-    first_rows: list[int] = []
+    rows: list[tuple[int, int]] = []
     at = home_mm(machine)
     source = HOME_SOURCE
     n = 0
@@ -168,10 +156,10 @@ def join_parts(parts: Sequence[Moves], machine: Machine) -> tuple[Moves, list[in
                 n += len(link)
             at = part.end[-1]
             source = JOIN_SOURCE
-        first_rows.append(n)
+        rows.append((n, len(part)))
         out.append(part)
         n += len(part)
-    return Moves.concat(out), first_rows
+    return Moves.concat(out), rows
 
 
 def from_home(moves: Moves, machine: Machine) -> Moves:

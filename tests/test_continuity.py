@@ -213,10 +213,10 @@ def test_a_part_starting_outside_the_travel_is_named_by_its_own_line_not_by_the_
     m = default_machine()
     a = gcode_to_moves(parse_gcode("G0 X10 Y10 Z1\nG1 X20 F600\n", "a.ngc"), m, Placement((50.0, 50.0)))
     b = gcode_to_moves(parse_gcode("G0 X10 Y10 Z1\nG1 X20 F600\n", "b.ngc"), m, Placement((-100.0, 50.0)))
-    moves, first_rows = join_parts([a, b], m)
+    moves, rows = join_parts([a, b], m)
     assert_continuous(moves.start, moves.end)
     # b starts where the tool is (where a ended): its own first line goes outside
-    assert first_rows[1] == first_rows[0] + len(a)
+    assert rows[1][0] == rows[0][0] + len(a)
     with pytest.raises(InputError) as e:
         check_travel(moves, m)
     assert e.value.path == "b.ngc" and e.value.line == 1
