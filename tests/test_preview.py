@@ -16,6 +16,7 @@ from pcbgantry.movetable import DRILL, PLUNGE, PRINT, RETRACT, TRAVEL, Moves
 from pcbgantry.moves import Placement
 from pcbgantry.outputs import figure_png
 from pcbgantry.report import preview as P
+from pcbgantry.report import raster as R
 from pcbgantry.report.preview import _polyline
 
 WORK = (0x7A / 255, 0x1F / 255, 0x1F / 255)  # untimed work moves
@@ -160,15 +161,15 @@ def test_line_coverage_matches_the_exact_area_of_the_band(angle, fu, fv, hw):
     """Pieces splatted along a straight segment cover each pixel as much as the band of the
     line's width does (shapely's exact area), within the kernel's sampling error."""
     w = h = 24
-    grid = P.Grid(0.0, float(h), 1.0, w, h)  # 1 px per mm, rows from the top
+    grid = R.Grid(0.0, float(h), 1.0, w, h)  # 1 px per mm, rows from the top
     cu, cv = 12 + fu, 12 + fv
     d = np.array([np.cos(angle), np.sin(angle)]) * 9.0
     a, b = np.array([cu, cv]) - d, np.array([cu, cv]) + d
     step = 0.5 if hw > 0.5 else 0.35
     f = np.float32
-    pu, pv, _ = P.line_pieces(np.array([a[0]], f), np.array([a[1]], f), np.array([b[0]], f), np.array([b[1]], f), step)
+    pu, pv, _ = R.line_pieces(np.array([a[0]], f), np.array([a[1]], f), np.array([b[0]], f), np.array([b[1]], f), step)
     buf = np.zeros((1, h + 2, w + 2), np.float32)
-    P.splat(buf, 0, pu, pv, hw, step, grid)
+    R.splat(buf, 0, pu, pv, hw, step, grid)
     got = buf[0, 1:-1, 1:-1]
     band = shapely.LineString([a, b]).buffer(hw, cap_style="flat")
     jj, ii = np.mgrid[0:h, 0:w]
@@ -191,7 +192,7 @@ def test_line_pieces_tile_a_path_evenly_across_segment_joins():
     """A run of tiny segments gets pieces every step of its length, as one long segment does."""
     t = np.linspace(0, 40, 401)
     pts = np.c_[t, 0.1 * np.sin(t / 3)].astype(np.float32)
-    u, v, seg = P.line_pieces(pts[:-1, 0], pts[:-1, 1], pts[1:, 0], pts[1:, 1], 0.5)
+    u, v, seg = R.line_pieces(pts[:-1, 0], pts[:-1, 1], pts[1:, 0], pts[1:, 1], 0.5)
     length = np.hypot(*np.diff(pts.astype(float), axis=0).T).sum()
     assert abs(len(u) - length / 0.5) <= 1
     gaps = np.hypot(np.diff(u), np.diff(v))
@@ -207,7 +208,7 @@ def test_a_run_shorter_than_a_piece_is_still_drawn():
     one (at 0.25) and the first two get a piece at their start instead of vanishing."""
     f = np.float32
     su, sv = np.array([3.0, 9.0, 15.0], f), np.array([3.0, 9.0, 15.0], f)
-    u, v, seg = P.line_pieces(su, sv, su + f(0.1), sv, 0.5)
+    u, v, seg = R.line_pieces(su, sv, su + f(0.1), sv, 0.5)
     assert sorted(seg) == [0, 1, 2]
     got = {int(s_): (round(float(a), 3), round(float(b), 3)) for a, b, s_ in zip(u, v, seg)}
     assert got[0] == (3.0, 3.0) and got[1] == (9.0, 9.0) and got[2] == (15.05, 15.0)
@@ -263,9 +264,9 @@ def shape(x, y, r, ang, rect, rev):
 def fill_error(geoms, k, mirror):
     """|fill coverage - exact coverage of the union| per pixel (shapely's areas)."""
     placement = Placement(offset_mm=(20.0, 0.0), mirror_x=True) if mirror else Placement()
-    rings = P.copper_rings(np.array(geoms, dtype=object), placement)
+    rings = R.copper_rings(np.array(geoms, dtype=object), placement)
     w = h = int(20 * k)
-    got = P.fill_coverage(rings, P.Grid(0.0, 20.0, k, w, h)).reshape(h, w)
+    got = R.fill_coverage(rings, R.Grid(0.0, 20.0, k, w, h)).reshape(h, w)
     union = shapely.union_all([shapely.transform(g, placement.apply) for g in geoms])
     jj, ii = np.mgrid[0:h, 0:w]
     boxes = shapely.box(ii / k, 20 - (jj + 1) / k, (ii + 1) / k, 20 - jj / k)
