@@ -160,7 +160,7 @@ def describe(value) -> dict:
             d["warnings"] = list(value.warnings)
         return d
     # G-code program
-    from .board.gcode import RAPID, DWELL
+    from .board.program import RAPID, DWELL
 
     # a move from where the tool is (before the program gives an axis) has no known length: the
     # lengths are of the other moves, and how many were left out is said

@@ -329,7 +329,7 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
     tolerance (GRBL). Kinds: pure Z moves are plunge (down) or retract (up), canned-cycle strokes
     drill, G0 with XY travel, G1/G2/G3 with XY cut, G4 dwell.
     """
-    from .board.gcode import ARC_CCW, ARC_CW, DWELL as G_DWELL, RAPID
+    from .board.program import ARC_CCW, ARC_CW, DWELL as G_DWELL, RAPID
 
     tol = machine.planner.chord_tolerance_mm if chord_tol_mm is None else chord_tol_mm
     if not (tol > 0 and math.isfinite(tol)):

@@ -1,7 +1,7 @@
 """Board-file readers: one ``read`` for Gerber, Excellon and G-code, the kind found from content.
 
 Gerber and Excellon give a ``Layer`` (mm, see ``layer.py``) with its role set (copper_top,
-copper_bottom, outline, drill, other); G-code gives a ``gcode.Program``.
+copper_bottom, outline, drill, other); G-code gives a ``program.Program``.
 """
 
 from __future__ import annotations
