@@ -7,7 +7,6 @@ stage reports, and writes OUTDIR (everything computed first, every file written 
 from __future__ import annotations
 
 import gc
-import io
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -30,6 +29,10 @@ MODES = ("print", "isolate")
 # 2-opt rounds are bounded by work, not time, so a plan does not depend on the machine's speed:
 # at most this many path-rounds (a round costs about the same per path), at least one round.
 ORDER_PATH_ROUNDS = 40_000
+# The most moves a job may have. A plan holds about 600 bytes a move at its peak (the move table,
+# its timing, the preview's pieces): 4 million moves (about 2.4 GB) is a print of days at the
+# default speeds; a bigger job is refused with exit 2 before it is ordered and timed (split it).
+MAX_MOVES = 4_000_000
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s",
                  "arc_radius_mm", "dwell_s", "source"]
 PLAN_FORMATS = ("csv", "npz")  # how `plan` writes moves and plan: CSV text, or float64 arrays
@@ -228,6 +231,12 @@ def _located(path: str, warning: str) -> str:
     return warning if warning.startswith(f"{path}:") else f"{path}: {warning}"
 
 
+def _check_moves(n: int, path: str) -> None:
+    if n > MAX_MOVES:
+        raise InputError(f"the job has {n:,} moves with this file, more than the limit of {MAX_MOVES:,} "
+                         "(MAX_MOVES: about 600 bytes of memory a move); split the job", path)
+
+
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
                 timings: dict | None = None) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
     """Toolpaths and placement for every input, then the move table (checked against travel)."""
@@ -269,6 +278,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
     jobs: list[LayerJob] = []
     parts: list[Moves] = []
     pos = (machine.axes[0].travel_mm[0], machine.axes[1].travel_mm[0])
+    n_moves = 0
     for layer in layers:
         op = _op_for(layer, options.mode)
         pl = placement_for(layer.role)
@@ -276,6 +286,9 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         progress.stage(f"toolpaths {op}")
         tp = _toolpaths(layer, op, machine, options.coverage)
         t1 = time.perf_counter()
+        # each path's points are its moves but one, and a travel, plunge and retract join it
+        n_moves += sum(len(p.coords) + 2 for p in tp.paths)
+        _check_moves(n_moves, layer.path)
         placed = _placed(tp.paths, pl)
         progress.stage(f"ordering {len(placed)} paths")
         # most of 2-opt's gain comes in its first rounds (chibi: 1 round 2418 mm, 10 rounds
@@ -297,6 +310,8 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         t0 = time.perf_counter()
         mv = gcode_to_moves(prog, machine, pl)
         timings[f"moves:{prog.path}"] = time.perf_counter() - t0
+        n_moves += len(mv)
+        _check_moves(n_moves, prog.path)
         warnings += (_located(prog.path, w) for w in prog.warnings)
         jobs.append(LayerJob(prog, "gcode", pl))
         parts.append(mv)
@@ -373,16 +388,20 @@ def write_moves_csv(fh, moves: Moves) -> None:
     write_csv(fh, MOVES_COLUMNS, data, [0, None] + [GRID_DECIMALS] * 9 + [None], trim_zeros=True)
 
 
-def moves_csv(moves: Moves) -> bytes:
-    """moves.csv as bytes."""
-    buf = io.BytesIO()
-    write_moves_csv(buf, moves)
-    return buf.getvalue()
+def moves_csv(moves: Moves):
+    """moves.csv as a writer of OUTDIR's file list: it takes the path and writes the rows a
+    block at a time (a million moves' text is never held whole)."""
+    from .outputs import write_with
+
+    return lambda path: write_with(path, lambda fh: write_moves_csv(fh, moves))
 
 
-def plan_csv(plan) -> bytes:
-    """plan.csv: one row per timed move (index,kind,t_start_s,duration_s,length_mm,...)."""
-    return plan.csv_bytes()
+def plan_csv(plan):
+    """plan.csv (one row per timed move: index,kind,t_start_s,duration_s,length_mm,...) as a
+    writer of OUTDIR's file list, like ``moves_csv``."""
+    from .outputs import write_with
+
+    return lambda path: write_with(path, plan.write_csv)
 
 
 def write_moves_npz(fh, moves: Moves) -> None:

@@ -131,3 +131,27 @@ def test_excellon_line_beyond_limit_is_refused_at_its_line(tmp_path):
     with pytest.raises(InputError, match="longer than") as e:
         read_excellon(str(p))
     assert e.value.line == 6
+
+
+@pytest.mark.parametrize("kind", ["gcode", "gerber"])
+def test_job_beyond_move_limit_is_refused_before_planning(tmp_path, monkeypatch, capsys, kind):
+    """A job of more moves than MAX_MOVES is exit 2 naming the file and the limit, and OUTDIR
+    is not made. The G-code program has 60 G1 moves (more than a limit of 50); the Gerber layer
+    one long trace of 60 points."""
+    from pcbgantry import job
+
+    monkeypatch.setattr(job, "MAX_MOVES", 50)
+    if kind == "gcode":
+        p = tmp_path / "many.ngc"
+        p.write_text("G21 G90\nG0 Z1\nG1 Z-0.1 F300\n" + "".join(f"G1 X{k % 2} Y{k * 0.5}\n" for k in range(60)) + "M2\n")
+    else:
+        p = tmp_path / "trace.gbr"
+        pts = [f"X{c(k * 0.5)}Y{c(k % 2)}D01*" for k in range(1, 60)]
+        p.write_text("\n".join(["%FSLAX46Y46*%", "%MOMM*%", "%ADD10C,0.25*%", "D10*", "X0Y0D02*", *pts, "M02*"]) + "\n")
+    out = tmp_path / "out"
+    assert main(["plan", "--quiet", str(p), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"pcbgantry: error: {p}: the job has ") and "more than the limit of 50" in err
+    assert not out.exists()
+    monkeypatch.setattr(job, "MAX_MOVES", 1000)
+    assert main(["plan", "--quiet", str(p), "-o", str(out)]) == 0

@@ -252,6 +252,21 @@ def test_raster_from_runs_agrees_with_union_and_exact(corpus, rel):
     assert abs(runs["copper_mm2"] - layer.dark.area) < 2e-3 * layer.dark.area
 
 
+def test_raster_in_small_chunks_agrees_with_exact(corpus, monkeypatch):
+    """The raster prepares edges a chunk at a time (bounded memory on a board of millions of
+    moves): with chunks of a few items, on a real board, it still agrees with the exact measure."""
+    from pcbgantry.board.gerber import read_gerber
+
+    layer = read_gerber(str(corpus("kroneum/kroneum-F.Cu.gbr")))
+    tp = print_paths(layer, PEN, coverage=False)
+    exact = C.measure_coverage(layer.dark, tp.paths, PEN, method="exact")
+    monkeypatch.setattr(C, "CHUNK_ITEMS", 130)  # polygons 2, segments 32, discs 130 at a time
+    small = C.measure_coverage(layer.dark_runs, tp.paths, PEN)
+    assert abs(small["coverage"] - exact["coverage"]) < 1e-3
+    assert abs(small["spill_fraction"] - exact["spill_fraction"]) < 1e-3
+    assert abs(small["copper_mm2"] - layer.dark.area) < 2e-3 * layer.dark.area
+
+
 def test_raster_paints_the_union_of_overlapping_and_holed_polygons():
     """Mixed windings, overlaps and holes painted from the parts equal the shapely union."""
     rng = np.random.default_rng(2)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import io
 import os
 import pickle
 import sys
@@ -41,20 +42,19 @@ def capture(traces: int) -> list:
                       base=default_machine())
         job = jobmod.run_plan([str(gbr)], m, jobmod.PlanOptions(coverage="off"))
     tables = []
-    real = csvformat.csv_bytes
+    real = csvformat.write_csv
 
-    def keep(header, columns, decimals, trim_zeros=False, *a, **k):
+    def keep(fh, header, columns, decimals, trim_zeros=False, *a, **k):
         cols = [(list(c.labels), np.asarray(c.codes)) if isinstance(c, csvformat.Labels) else np.asarray(c)
                 for c in columns]
         tables.append((list(header), cols, list(decimals), trim_zeros))
-        return b""
 
-    csvformat.csv_bytes = keep
+    csvformat.write_csv = keep  # the writers import it when they run
     try:
-        jobmod.moves_csv(job.moves)
-        jobmod.plan_csv(job.plan)
+        jobmod.write_moves_csv(io.BytesIO(), job.moves)
+        job.plan.write_csv(io.BytesIO())
     finally:
-        csvformat.csv_bytes = real
+        csvformat.write_csv = real
     return [("moves.csv", *tables[0]), ("plan.csv", *tables[1])]
 
 

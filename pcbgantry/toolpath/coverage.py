@@ -143,6 +143,7 @@ def measure_coverage(dark, paths, pen: float, excluded=None, method: str = "rast
 
 
 CHUNK = 1 << 20  # row crossings handled at once (memory: a few arrays of this many)
+CHUNK_ITEMS = 1 << 18  # edges (or discs) prepared at once: memory bounded whatever the board
 
 
 def _rows(lo: np.ndarray, hi: np.ndarray, h: int):
@@ -170,7 +171,10 @@ class _Grid:
 
     def _add(self, r: np.ndarray, s: np.ndarray, v: np.ndarray) -> None:
         c = np.clip(np.ceil(s), 0, self.w).astype(np.int64)
-        self.acc += np.bincount(r * (self.w + 1) + c, weights=v, minlength=len(self.acc))
+        idx = r * (self.w + 1) + c
+        lo = int(idx.min())  # only the span this chunk touches (not a whole image per chunk)
+        add = np.bincount(idx - lo, weights=v)
+        self.acc[lo:lo + len(add)] += add
 
     def _px(self, x, y):
         return (x - self.x0) / self.res - 0.5, (y - self.y0) / self.res - 0.5
@@ -179,6 +183,12 @@ class _Grid:
         """Ring edges from (xa, ya) to (xb, yb), ``wgt`` +1 on anticlockwise rings, -1 on
         clockwise ones, each counted on the rows whose centre lies in [min(y), max(y)): a
         vertex is counted once, a level edge never."""
+        wgt = np.broadcast_to(np.asarray(wgt, dtype=float), np.shape(xa))
+        for k in range(0, len(xa), CHUNK_ITEMS):  # (per-edge arrays of a chunk, not of all)
+            sl = slice(k, k + CHUNK_ITEMS)
+            self._edges(xa[sl], ya[sl], xb[sl], yb[sl], wgt[sl])
+
+    def _edges(self, xa, ya, xb, yb, wgt) -> None:
         sa, ua = self._px(xa, ya)
         sb, ub = self._px(xb, yb)
         v = np.where(ub > ua, -1.0, 1.0) * wgt  # left to right: an anticlockwise ring's down edge enters
@@ -189,19 +199,23 @@ class _Grid:
     def discs(self, x, y, radius: float) -> None:
         """Discs of ``radius`` about the points (x, y): on each row a span from its left end to
         its right end, exact."""
-        s, u = self._px(x, y)
         rr = radius / self.res
-        for e, r in _rows(np.ceil(u - rr), np.floor(u + rr) + 1, self.h):
-            dy = r - u[e]
-            half = np.sqrt(np.maximum(rr * rr - dy * dy, 0.0))
-            one = np.ones(len(e))
-            self._add(np.r_[r, r], np.r_[s[e] - half, s[e] + half], np.r_[one, -one])
+        for k in range(0, len(x), CHUNK_ITEMS):
+            s, u = self._px(x[k:k + CHUNK_ITEMS], y[k:k + CHUNK_ITEMS])
+            for e, r in _rows(np.ceil(u - rr), np.floor(u + rr) + 1, self.h):
+                dy = r - u[e]
+                half = np.sqrt(np.maximum(rr * rr - dy * dy, 0.0))
+                one = np.ones(len(e))
+                self._add(np.r_[r, r], np.r_[s[e] - half, s[e] + half], np.r_[one, -one])
 
     def polygons(self, geoms) -> None:
         """All rings of the polygons in ``geoms`` (any winding; overlaps paint their union)."""
-        g = np.asarray(geoms, dtype=object).ravel()
-        if len(g) == 0:
-            return
+        geoms = np.asarray(geoms, dtype=object).ravel()
+        step = max(1, CHUNK_ITEMS // 64)  # (a primitive has tens of vertices)
+        for k in range(0, len(geoms), step):
+            self._polygons(geoms[k:k + step])
+
+    def _polygons(self, g: np.ndarray) -> None:
         tid = shapely.get_type_id(g)
         if not np.all(tid == 3):
             g = shapely.get_parts(g)
@@ -227,17 +241,20 @@ class _Grid:
         last = np.cumsum(n) - 1
         seg = np.ones(len(x), dtype=bool)
         seg[last] = False
-        i = np.flatnonzero(seg)
-        dx, dy = x[i + 1] - x[i], y[i + 1] - y[i]
-        ln = np.hypot(dx, dy)
-        ok = ln > 0
-        i, dx, dy, ln = i[ok], dx[ok], dy[ok], ln[ok]
-        nx, ny = -dy / ln * r, dx / ln * r  # the left normal, pen/2 long
-        ax, ay, bx, by = x[i], y[i], x[i + 1], y[i + 1]
-        # corners a+n, b+n, b-n, a-n: a clockwise ring
-        cx = np.stack([ax + nx, bx + nx, bx - nx, ax - nx, ax + nx], axis=1)
-        cy = np.stack([ay + ny, by + ny, by - ny, ay - ny, ay + ny], axis=1)
-        self.edges(cx[:, :-1].ravel(), cy[:, :-1].ravel(), cx[:, 1:].ravel(), cy[:, 1:].ravel(), -1.0)
+        starts = np.flatnonzero(seg)
+        step = max(1, CHUNK_ITEMS // 4)  # (four edges a segment)
+        for k in range(0, len(starts), step):
+            i = starts[k:k + step]
+            dx, dy = x[i + 1] - x[i], y[i + 1] - y[i]
+            ln = np.hypot(dx, dy)
+            ok = ln > 0
+            i, dx, dy, ln = i[ok], dx[ok], dy[ok], ln[ok]
+            nx, ny = -dy / ln * r, dx / ln * r  # the left normal, pen/2 long
+            ax, ay, bx, by = x[i], y[i], x[i + 1], y[i + 1]
+            # corners a+n, b+n, b-n, a-n: a clockwise ring
+            cx = np.stack([ax + nx, bx + nx, bx - nx, ax - nx, ax + nx], axis=1)
+            cy = np.stack([ay + ny, by + ny, by - ny, ay - ny, ay + ny], axis=1)
+            self.edges(cx[:, :-1].ravel(), cy[:, :-1].ravel(), cx[:, 1:].ravel(), cy[:, 1:].ravel(), -1.0)
 
     def inside(self) -> np.ndarray:
         """The pixels of nonzero winding, (h, w) booleans."""
