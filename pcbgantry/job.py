@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from . import __version__
+from . import __version__, movetable
 from .board.layer import Layer
 from .errors import InputError
 from .machine import Machine, to_json_dict, to_toml
@@ -29,10 +29,6 @@ MODES = ("print", "isolate")
 # 2-opt rounds are bounded by work, not time, so a plan does not depend on the machine's speed:
 # at most this many path-rounds (a round costs about the same per path), at least one round.
 ORDER_PATH_ROUNDS = 40_000
-# The most moves a job may have. A plan holds about 600 bytes a move at its peak (the move table,
-# its timing, the preview's pieces): 4 million moves (about 2.4 GB) is a print of days at the
-# default speeds; a bigger job is refused with exit 2 before it is ordered and timed (split it).
-MAX_MOVES = 4_000_000
 MOVES_COLUMNS = ["index", "kind", "x0_mm", "y0_mm", "z0_mm", "x1_mm", "y1_mm", "z1_mm", "feed_mm_s",
                  "arc_radius_mm", "dwell_s", "source"]
 PLAN_FORMATS = ("csv", "npz")  # how `plan` writes moves and plan: CSV text, or float64 arrays
@@ -152,12 +148,12 @@ def _op_for(layer: Layer, mode: str) -> str:
 COVERAGE_MODES = {"estimate": "raster", "exact": "exact", "off": False}
 
 
-def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimate"):
+def _toolpaths(layer: Layer, op: str, machine: Machine, coverage: str = "estimate", max_moves: int | None = None):
     from .toolpath import drill_paths, isolation_paths, outline_paths, print_paths
 
     t = machine.tool
-    if op == "print":
-        return print_paths(layer, t.pen_width_mm, coverage=COVERAGE_MODES[coverage])
+    if op == "print":  # (the one toolpath that can make millions of moves: it counts them as it goes)
+        return print_paths(layer, t.pen_width_mm, coverage=COVERAGE_MODES[coverage], max_moves=max_moves)
     if op == "isolate":
         return isolation_paths(layer, t.isolation_tool_diameter_mm, t.isolation_passes, t.isolation_overlap)
     if op == "drill":
@@ -231,12 +227,6 @@ def _located(path: str, warning: str) -> str:
     return warning if warning.startswith(f"{path}:") else f"{path}: {warning}"
 
 
-def _check_moves(n: int, path: str) -> None:
-    if n > MAX_MOVES:
-        raise InputError(f"the job has {n:,} moves with this file, more than the limit of {MAX_MOVES:,} "
-                         "(MAX_MOVES: about 600 bytes of memory a move); split the job", path)
-
-
 def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: Progress | None = None,
                 timings: dict | None = None) -> tuple[list[LayerJob], Moves, Placement, list[str]]:
     """Toolpaths and placement for every input, then the move table (checked against travel)."""
@@ -284,11 +274,11 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         pl = placement_for(layer.role)
         t0 = time.perf_counter()
         progress.stage(f"toolpaths {op}")
-        tp = _toolpaths(layer, op, machine, options.coverage)
+        tp = _toolpaths(layer, op, machine, options.coverage, movetable.MAX_MOVES - n_moves)
         t1 = time.perf_counter()
         # each path's points are its moves but one, and a travel, plunge and retract join it
         n_moves += sum(len(p.coords) + 2 for p in tp.paths)
-        _check_moves(n_moves, layer.path)
+        movetable.check_moves(n_moves, layer.path)
         placed = _placed(tp.paths, pl)
         progress.stage(f"ordering {len(placed)} paths")
         # most of 2-opt's gain comes in its first rounds (chibi: 1 round 2418 mm, 10 rounds
@@ -311,7 +301,7 @@ def build_moves(inputs: list, machine: Machine, options: PlanOptions, progress: 
         mv = gcode_to_moves(prog, machine, pl)
         timings[f"moves:{prog.path}"] = time.perf_counter() - t0
         n_moves += len(mv)
-        _check_moves(n_moves, prog.path)
+        movetable.check_moves(n_moves, prog.path)
         warnings += (_located(prog.path, w) for w in prog.warnings)
         jobs.append(LayerJob(prog, "gcode", pl))
         parts.append(mv)

@@ -20,6 +20,21 @@ KIND_CODES = {n: i for i, n in enumerate(KIND_NAMES)}
 # directory re-times to the bit. The planner is that sensitive: at a reversal a junction speed is
 # the square root of a last-bit difference.
 GRID_DECIMALS = 9
+# The most moves a job may have. A plan holds about 600 bytes a move at its peak (the move table,
+# its timing, the preview's pieces): 4 million moves (about 2.4 GB) is a print of days at the
+# default speeds. Toolpaths count their moves as they are made and a bigger job is refused with
+# exit 2 before it is ordered and timed (split it).
+MAX_MOVES = 4_000_000
+
+
+def check_moves(n: int, path: str, limit: int | None = None) -> None:
+    """InputError naming ``path`` when a job of ``n`` moves is beyond ``limit`` (MAX_MOVES)."""
+    limit = MAX_MOVES if limit is None else limit
+    if n > limit:
+        from .errors import InputError
+
+        raise InputError(f"the job has more than {limit:,} moves with this file, the limit (MAX_MOVES: "
+                         "about 600 bytes of memory a move); split the job", path)
 
 
 @dataclass

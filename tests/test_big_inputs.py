@@ -138,9 +138,9 @@ def test_job_beyond_move_limit_is_refused_before_planning(tmp_path, monkeypatch,
     """A job of more moves than MAX_MOVES is exit 2 naming the file and the limit, and OUTDIR
     is not made. The G-code program has 60 G1 moves (more than a limit of 50); the Gerber layer
     one long trace of 60 points."""
-    from pcbgantry import job
+    from pcbgantry import movetable
 
-    monkeypatch.setattr(job, "MAX_MOVES", 50)
+    monkeypatch.setattr(movetable, "MAX_MOVES", 50)
     if kind == "gcode":
         p = tmp_path / "many.ngc"
         p.write_text("G21 G90\nG0 Z1\nG1 Z-0.1 F300\n" + "".join(f"G1 X{k % 2} Y{k * 0.5}\n" for k in range(60)) + "M2\n")
@@ -151,7 +151,7 @@ def test_job_beyond_move_limit_is_refused_before_planning(tmp_path, monkeypatch,
     out = tmp_path / "out"
     assert main(["plan", "--quiet", str(p), "-o", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"pcbgantry: error: {p}: the job has ") and "more than the limit of 50" in err
+    assert err.startswith(f"pcbgantry: error: {p}: the job has more than 50 moves with this file, the limit")
     assert not out.exists()
-    monkeypatch.setattr(job, "MAX_MOVES", 1000)
+    monkeypatch.setattr(movetable, "MAX_MOVES", 1000)
     assert main(["plan", "--quiet", str(p), "-o", str(out)]) == 0

@@ -23,6 +23,7 @@ import time
 import numpy as np
 import shapely
 
+from ..movetable import check_moves
 from .coverage import dark_runs, measure_print
 from .ngon import as_complex, cnorm, ngon_levels, ngon_unions, outline_table, regular_ngons, round_paths, sub_table
 from .paths import Path, Toolpaths, as_lines, paths_from_lines, source_name, total_length
@@ -343,6 +344,11 @@ def erode(geoms, d: float, quad_segs: int = QUAD_SEGS):
     return out[0] if single else out
 
 
+# Pads filled at once by the general (erosion) fill: its rings and their coordinates are held for
+# a chunk at a time, so a board of a hundred thousand pads fills in bounded memory.
+FILL_CHUNK_PADS = 5_000
+
+
 def fill_rings(polys: np.ndarray, pen: float, step: float, max_rings: int, detail: bool = False):
     """Concentric fill of pads and pours: rings at depth pen/2, pen/2 + step, ...
 
@@ -402,20 +408,30 @@ class _Blocks:
     path, or a list of paths): their length and one (points, rows per path) for the coverage
     estimate without concatenating tens of thousands of small arrays."""
 
-    def __init__(self):
+    def __init__(self, max_moves: int | None = None, path: str = ""):
         self.rows, self.counts, self._length = [], [], 0.0
+        self.n_moves, self.max_moves, self.path = 0, max_moves, path
+
+    def _count(self) -> None:
+        # the paths' moves as the job counts them: a path's points, and its travel, plunge and
+        # retract (each path's points but one are moves)
+        self.n_moves += len(self.rows[-1]) + 2 * len(self.counts[-1])
+        if self.max_moves is not None:
+            check_moves(self.n_moves, self.path, self.max_moves)
 
     def add_rows(self, rows: np.ndarray, starts: np.ndarray) -> None:
         if len(starts) > 1:
             self.rows.append(rows[: starts[-1]])
             self.counts.append(np.diff(starts))
             self._length += _rows_length(rows, starts)
+            self._count()
 
     def add_paths(self, paths: list[Path]) -> None:
         if paths:
             self.rows.append(np.concatenate([p.coords for p in paths]))
             self.counts.append(np.fromiter((len(p.coords) for p in paths), dtype=np.int64, count=len(paths)))
             self._length += total_length(paths)
+            self._count()
 
     def length(self) -> float:
         return self._length
@@ -520,7 +536,8 @@ def hatch(cores: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_rings: int = 6,
-                coverage: str | bool = "raster", defer_coverage: bool = False) -> Toolpaths:
+                coverage: str | bool = "raster", defer_coverage: bool = False,
+                max_moves: int | None = None) -> Toolpaths:
     """Pen strokes that print ``layer``'s copper: traces followed, pads and pours filled.
 
     ``overlap`` is the fraction of the pen width that neighbouring passes share (the step between
@@ -528,6 +545,8 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     inside the last one. ``coverage`` measures coverage and spill (a union of all strokes) into
     the stats: "raster" (fast estimate), "exact" (shapely union, slow) or False; with
     ``defer_coverage`` it is left to the returned ``Toolpaths.measure``, for the caller to run.
+    With ``max_moves``, paths of more moves than that (as the job counts them) are an InputError
+    as soon as they are made (``movetable.check_moves``), before the rest of the fill.
     """
     pen = float(pen_width_mm)
     if pen <= 0:
@@ -537,7 +556,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     t0 = time.perf_counter()
     timing = {}
     paths: list[Path] = []
-    ink = _Blocks()  # the paths' points again, block by block (for the length and the estimate)
+    ink = _Blocks(max_moves, layer.path)  # the paths' points again, block by block (length, estimate, count)
 
     # --- traces -------------------------------------------------------------------------------
     d = layer.draws
@@ -610,9 +629,13 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     # flash fits the pen and needs fewer than max_rings rings
     cand = np.flatnonzero(~reg & (m >= 3))
     ok = np.zeros(n_pads, dtype=bool)
-    ok_c, (g_own, g_c, g_R, g_n, g_z) = ngon_unions(*sub_table(z, beg, m, cand))
-    ok[cand] = ok_c
-    g_own = cand[g_own]
+    found = []
+    for k in range(0, max(len(cand), 1), FILL_CHUNK_PADS):  # (its temporaries: a chunk's vertices)
+        cc = cand[k:k + FILL_CHUNK_PADS]
+        ok_c, (g_own, *ngons) = ngon_unions(*sub_table(z, beg, m, cc))
+        ok[cc] = ok_c
+        found.append((cc[g_own], *ngons))
+    g_own, g_c, g_R, g_n, g_z = (np.concatenate(col) for col in zip(*found))
     _, g_lev = ngon_levels(g_R, g_n, pen, step)
     unfit = np.bincount(g_own, weights=(g_lev == 0) | (g_lev >= max_rings), minlength=n_pads) > 0
     ok &= ~unfit
@@ -625,19 +648,24 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     rest = np.ones(n_pads, dtype=bool)
     rest[fast] = False
     rest = np.flatnonzero(rest)
-    rings, rown, cores, safe, depth = fill_rings(pads[rest], pen, step, max_rings, detail=True)
     filled = np.zeros(n_pads, dtype=bool)
     filled[fast] = True
-    filled[rest[rown]] = True
+    all_cores = []
+    for k in range(0, len(rest), FILL_CHUNK_PADS):  # (memory: the rings of a chunk, not of all)
+        chunk = rest[k:k + FILL_CHUNK_PADS]
+        rings, rown, cores, safe, depth = fill_rings(pads[chunk], pen, step, max_rings, detail=True)
+        filled[chunk[rown]] = True
+        all_cores.append(cores)
+        if len(rings):
+            shapely.prepare(safe)
+            thin = shapely.simplify(rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
+                                    preserve_topology=False)
+            coords, closed = chain_rings(thin, rown, safe, depth, pen)
+            new = [Path(c, "print", f"{name} pad fill", f) for c, f in zip(coords, closed)]
+            ink.add_paths(new)
+            paths += new
     narrow_pads = ~filled
-    if len(rings):
-        shapely.prepare(safe)
-        thin = shapely.simplify(rings, np.where(depth > pen / 2 + 1e-9, inner_tol, SIMPLIFY_MM),
-                        preserve_topology=False)
-        coords, closed = chain_rings(thin, rown, safe, depth, pen)
-        new = [Path(c, "print", f"{name} pad fill", f) for c, f in zip(coords, closed)]
-        ink.add_paths(new)
-        paths += new
+    cores = np.concatenate(all_cores) if all_cores else np.zeros(0, dtype=object)
     hl, _ = hatch(cores, step)
     new = paths_from_lines(hl, "print", f"{name} pour hatch", closed=False)
     ink.add_paths(new)
