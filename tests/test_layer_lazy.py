@@ -47,9 +47,16 @@ def check_layer(layer: Layer) -> None:
     """dark_runs as the contract says; the lazy union is the runs painted; the bounds known
     before it (no clear run) are its bounds."""
     assert isinstance(layer.dark_runs, tuple)
-    for dark, geoms in layer.dark_runs:
-        assert isinstance(dark, bool) and isinstance(geoms, np.ndarray) and geoms.dtype == object
-        assert geoms.ndim == 1 and len(geoms)
+    for dark, run in layer.dark_runs:
+        geoms = np.asarray(run, dtype=object)  # the run's primitives, all made
+        assert isinstance(dark, bool) and geoms.ndim == 1 and len(geoms) == len(run) > 0
+        chunks = list(run.chunks(7))  # a few at a time: the same primitives
+        assert sum(len(k) for k in chunks) == len(geoms) and all(len(k) <= 7 for k in chunks)
+        # the run's box holds its primitives', within the chord tolerance (a stroke's box is its
+        # centreline's widened by the radius: its polygon's round ends fall inside that circle)
+        tb, rb = shapely.total_bounds(geoms), run.bounds
+        assert (rb[:2] <= tb[:2] + 1e-12).all() and (rb[2:] >= tb[2:] - 1e-12).all()
+        np.testing.assert_allclose(tb, rb, rtol=0, atol=0.002)
         assert set(shapely.get_type_id(geoms)) <= {3, 6}  # Polygon, MultiPolygon
     assert layer.has_clear == any(not d for d, _ in layer.dark_runs)
     bounds, empty = layer.bounds_mm, layer.is_empty  # before the union
@@ -104,8 +111,11 @@ def test_lazy_union_is_the_runs_painted_on_corpus(rel, monkeypatch):
     monkeypatch.undo()
     check_layer(layer)
     if bounds is not None and not layer.dark.is_empty:
-        # the primitives' bounds are the union's
-        np.testing.assert_allclose(layer._dark_box(), layer.dark.bounds, rtol=0, atol=1e-9)
+        # the bounds known before the union hold it, within the chord tolerance (strokes are
+        # boxed by their radius, which their polygons' round ends reach within it)
+        b, u = np.asarray(layer._dark_box()), np.asarray(layer.dark.bounds)
+        assert (b[:2] <= u[:2] + 1e-12).all() and (b[2:] >= u[2:] - 1e-12).all()
+        np.testing.assert_allclose(b, u, rtol=0, atol=0.002)
     assert_same_area(layer.pads, pads_painted(p, layer), rel=1e-7)
 
 
@@ -231,7 +241,7 @@ def test_layer_given_its_dark_area():
     layer = Layer(path="x.gbr", kind="gerber", role="copper_top", units="mm", dark=g)
     assert layer.dark is g and not layer.has_clear
     assert len(layer.dark_runs) == 1 and layer.dark_runs[0][0] is True
-    assert layer.dark_runs[0][1].dtype == object and layer.dark_runs[0][1].tolist() == [g]
+    assert np.asarray(layer.dark_runs[0][1], dtype=object).tolist() == [g]
     assert layer.bounds_mm == (0.0, 0.0, 2.0, 1.0) and not layer.is_empty
     empty = Layer(path="y.drl", kind="excellon", role="drill", units="mm")
     assert empty.dark_runs == () and empty.dark.is_empty and empty.is_empty
@@ -241,7 +251,7 @@ def test_layer_given_its_dark_area():
     # setting dark keeps the runs in step
     h = shapely.box(5, 5, 6, 6)
     layer2.dark = h
-    assert layer2.dark is h and layer2.dark_runs[0][1].tolist() == [h] and layer2.bounds_mm == (5.0, 5.0, 6.0, 6.0)
+    assert layer2.dark is h and np.asarray(layer2.dark_runs[0][1], dtype=object).tolist() == [h] and layer2.bounds_mm == (5.0, 5.0, 6.0, 6.0)
 
 
 @pytest.mark.parametrize("computed", [False, True])

@@ -1,7 +1,8 @@
 """The plain values the board readers produce: a Layer per input file, in mm, file coordinates.
 
-A Gerber layer holds the shapely primitives of its dark area in polarity runs (their union, dark
-minus clear in file order, is computed when first asked for), its pad area, and, separately, the
+A Gerber layer holds the primitives of its dark area in polarity runs, as recipes made a chunk at
+a time (``board.primitives``; their union, dark minus clear in file order, is computed when first
+asked for), its pad area, and, separately, the
 centrelines of its draws with their widths (needed to follow traces). An
 Excellon layer holds drill hits and routed slots. G-code is not a layer: see ``board.gcode``.
 """
@@ -13,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
+
+from .primitives import Primitives, as_primitives, joint_bounds
 
 KINDS = ("gerber", "excellon", "gcode")
 ROLES = ("copper_top", "copper_bottom", "outline", "drill", "other")
@@ -65,9 +68,7 @@ def _one_run(g: BaseGeometry | None) -> tuple:
     """The runs of a dark area given whole: one dark run of it, none when it is empty."""
     if g is None or g.is_empty:
         return ()
-    a = np.empty(1, dtype=object)
-    a[0] = g
-    return ((True, a),)
+    return ((True, Primitives.of([g])),)
 
 
 @dataclass(init=False, eq=False)
@@ -75,8 +76,9 @@ class Layer:
     """One board file's content in mm.
 
     A Gerber layer's dark area is kept as what the reader drew: ``dark_runs``, a tuple of
-    ``(is_dark, geoms)`` in file order (``geoms`` a 1-D object array of Polygon/MultiPolygon
-    primitives: flashes, buffered strokes, regions); painting the runs in order (dark filled,
+    ``(is_dark, primitives)`` in file order (``primitives`` a ``board.primitives.Primitives``:
+    the run's flashes, buffered strokes and regions as recipes, made a chunk at a time;
+    ``np.asarray(primitives, dtype=object)`` gives them all as polygons); painting the runs in order (dark filled,
     clear erased) gives the dark area. ``dark``, their union, is computed on first access and
     cached (it is the dearest part of a read, and printing does not need it); ``bounds_mm`` and
     ``is_empty`` do not need it unless a run is clear. ``Layer(..., dark=geom)`` still works
@@ -150,7 +152,7 @@ class Layer:
                 g = self.dark
                 box = None if g.is_empty else tuple(float(v) for v in g.bounds)
             elif self.dark_runs:
-                b = shapely.total_bounds(np.concatenate([g for _, g in self.dark_runs]))
+                b = joint_bounds(as_primitives(g).bounds for _, g in self.dark_runs)
                 box = None if np.isnan(b).any() else tuple(float(v) for v in b)
             else:
                 box = None

@@ -19,6 +19,8 @@ import time
 import numpy as np
 import shapely
 
+from ..board.primitives import as_primitives, joint_bounds
+
 QUAD_SEGS = 8  # arc flattening of the exact method's buffers (shapely's default)
 
 
@@ -263,10 +265,10 @@ class _Grid:
 
 
 def _raster_coverage(runs, paths, pen, excluded, max_pixels):
-    dark_geoms = [np.asarray(g, dtype=object).ravel() for d, g in runs if d]
-    if not dark_geoms:
+    runs = [(d, as_primitives(g)) for d, g in runs]  # painted a chunk of primitives at a time
+    if not any(d for d, _ in runs):
         return 0.0, 0.0, 0.0, {}
-    b = shapely.total_bounds(np.concatenate(dark_geoms))
+    b = joint_bounds(p.bounds for d, p in runs if d)
     if np.isnan(b).any():
         return 0.0, 0.0, 0.0, {}
     x0, y0, x1, y1 = b.tolist()
@@ -282,14 +284,15 @@ def _raster_coverage(runs, paths, pen, excluded, max_pixels):
 
     if len(runs) == 1:
         g = _Grid(x0, y0, res, w, h)
-        g.polygons(runs[0][1])
+        for chunk in runs[0][1].chunks():
+            g.polygons(chunk)
         cu = g.inside()
     else:
         # runs in file order, each on the pixels of its bounding box: a dark run sets them, a
         # clear one clears them
         cu = np.zeros((h, w), dtype=bool)
         for is_dark, geoms in runs:
-            bx = shapely.total_bounds(np.asarray(geoms, dtype=object))
+            bx = geoms.bounds
             if np.isnan(bx).any():
                 continue
             c0 = max(int(np.floor((bx[0] - x0) / res)) - 1, 0)
@@ -299,7 +302,8 @@ def _raster_coverage(runs, paths, pen, excluded, max_pixels):
             if c1 <= c0 or r1 <= r0:
                 continue
             g = _Grid(x0 + c0 * res, y0 + r0 * res, res, c1 - c0, r1 - r0)
-            g.polygons(geoms)
+            for chunk in geoms.chunks():
+                g.polygons(chunk)
             sub = cu[r0:r1, c0:c1]
             if is_dark:
                 sub |= g.inside()

@@ -34,7 +34,7 @@ from ...errors import InputError
 from ..detect import looks_like_gerber
 from ..layer import Layer
 from .build import _build, _translated
-from .canvas import (_Canvas, _components, _grid_cell, _halves, _Parts, _run_pads_union, _run_union, _union,
+from .canvas import (_Canvas, _components, _grid_cell, _halves, _Parts, _run_union, _union,
                      paint_runs)
 from .features import _Features, _check_standard_aperture, _check_step_repeat, _truncated
 from .gerbonara_backend import _GerbonaraSink, _gerbonara_aperture, _gerbonara_macro_shape, _read_gerbonara
@@ -50,7 +50,7 @@ __all__ = [
     "flatten_arc", "_Aperture", "_Canvas", "_Features", "_GerbonaraSink", "_Parts", "_build",
     "_check_standard_aperture", "_check_step_repeat", "_components", "_gerbonara_aperture",
     "_gerbonara_macro_shape", "_gerbonara_parser_class", "_grid_cell", "_halves", "_polygonal",
-    "_pygerber_bounds", "_read_gerbonara", "_read_pygerber", "_read_text", "_run_pads_union",
+    "_pygerber_bounds", "_read_gerbonara", "_read_pygerber", "_read_text",
     "_run_statements", "_run_union", "_scan_re", "_shifted", "_translated", "_truncated", "_union",
 ]
 

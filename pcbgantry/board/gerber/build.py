@@ -3,12 +3,15 @@ primitives, the pad area and the draws of a Layer."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
 from ..layer import Draws
-from .canvas import _Canvas, _grid_cell, _run_pads_union, _run_union
+from ..primitives import Primitives, spatial_order, take
+from .canvas import _Canvas, _grid_cell, _run_union
 from .features import _Features
 from .shapes import _polygonal, circle_quad_segs
 
@@ -32,6 +35,46 @@ def _translated(template: BaseGeometry, xy: np.ndarray) -> np.ndarray:
     return shapely.transform(geoms, lambda c: c + offsets)
 
 
+def _groups(*keys: np.ndarray):
+    """(key values, indices) of the items grouped by equal ``keys`` (arrays of one length), in
+    order of the keys; the indices of a group in file order. One sort, not a pass per group
+    (a file may switch polarity a hundred thousand times)."""
+    if not len(keys[0]):
+        return
+    order = np.lexsort(keys[::-1])
+    k = np.stack([np.asarray(a)[order] for a in keys])
+    cut = np.flatnonzero((k[:, 1:] != k[:, :-1]).any(axis=0)) + 1
+    for idx in np.split(order, cut):
+        yield tuple(int(np.asarray(a)[idx[0]]) for a in keys), idx
+
+
+# The recipes of a run's primitives (``Primitives``): module functions, so a Layer pickles.
+def _buffered(lines: np.ndarray, r: np.ndarray, quad_segs: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Strokes ``lines[i]`` of round apertures, radius ``r[i]``, in their order (one buffer call
+    per arc setting)."""
+    out = np.empty(len(i), dtype=object)
+    q = quad_segs[i]
+    for k in np.unique(q).tolist():
+        m = q == k
+        out[m] = shapely.buffer(lines[i[m]], r[i[m]], quad_segs=k)
+    return out
+
+
+def _flashed(template: BaseGeometry, xy: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Flashes of ``template`` at ``xy[i]``."""
+    return _translated(template, xy[i])
+
+
+def _swept(seg: np.ndarray, hull: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Segments ``seg[i]`` ((k, 2, 2)) swept by the convex outline ``hull`` (h, 2): the convex
+    hull of the outline at both ends."""
+    seg = seg[i]
+    k = len(hull)
+    cloud = np.concatenate([seg[:, 0, None, :] + hull, seg[:, 1, None, :] + hull], axis=1)
+    mp = shapely.multipoints(cloud.reshape(-1, 2), indices=np.repeat(np.arange(len(seg)), 2 * k))
+    return shapely.convex_hull(mp)
+
+
 def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry | None]:
     """(dark runs, pads, draws, unions, dark) of what a parser found: the polarity runs'
     primitives for ``Layer.dark_runs`` (in each run its flashes and regions, then its strokes),
@@ -40,8 +83,7 @@ def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry
     area), else None (``paint_runs`` makes it when it is asked for)."""
     f._count(0, None)
     n_runs = f.run + 1
-    pad_parts: list[list] = [[] for _ in range(n_runs)]
-    draw_parts: list[list] = [[] for _ in range(n_runs)]
+    prims = [Primitives() for _ in range(n_runs)]
     ap_width = np.array([a.width for a in f.apertures] or [0.0])
     ap_round = np.array([a.round for a in f.apertures] or [True])
 
@@ -80,50 +122,41 @@ def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry
             keep = stroke_of_draw[draw_of_pt] >= 0
             keep[starts[sel[join]]] = False
             lines = shapely.linestrings(pts[keep], indices=stroke_of_draw[draw_of_pt[keep]])
+            s_first = pts[starts[sel[~join]]]
             s_ap = d_ap[sel][~join]
-            s_run = d_run[sel][~join]
-            geoms = np.empty(len(lines), dtype=object)
-            for a in np.unique(s_ap):
-                m = s_ap == a
-                r = ap_width[a] / 2
-                geoms[m] = shapely.buffer(lines[m], r, quad_segs=circle_quad_segs(r, f.tol))
-            for run in np.unique(s_run):
-                draw_parts[run].extend(geoms[s_run == run])
+            s_r = ap_width[s_ap] / 2
+            s_q = np.array([circle_quad_segs(r, f.tol) for r in s_r.tolist()], dtype=np.int64)
+            for (run,), idx in _groups(d_run[sel][~join]):
+                g_lines, r = lines[idx], s_r[idx]
+                prims[run].add_strokes(functools.partial(_buffered, g_lines, r, s_q[idx]), len(idx),
+                                       shapely.total_bounds(g_lines) + r.max() * np.array([-1, -1, 1, 1]),
+                                       spatial_order(s_first[idx]))
 
         # other apertures: each segment swept by the aperture's convex outline (Minkowski sum)
         other = np.nonzero(~ap_round[d_ap[seg_draw]] & (ap_width[d_ap[seg_draw]] > 0))[0]
         if len(other):
-            o_ap = d_ap[seg_draw[other]]
-            o_run = d_run[seg_draw[other]]
-            for a in np.unique(o_ap):
+            for (run, a), idx in _groups(d_run[seg_draw[other]], d_ap[seg_draw[other]]):
                 hull = f.apertures[a].hull
                 if hull is None:
                     continue
-                m = other[o_ap == a]
-                k = len(hull)
-                s = draws.segments[m]
-                cloud = np.concatenate([s[:, 0, None, :] + hull, s[:, 1, None, :] + hull], axis=1)
-                mp = shapely.multipoints(cloud.reshape(-1, 2), indices=np.repeat(np.arange(len(m)), 2 * k))
-                geoms = shapely.convex_hull(mp)
-                runs_a = o_run[o_ap == a]
-                for run in np.unique(runs_a):
-                    draw_parts[run].extend(geoms[runs_a == run])
+                seg = draws.segments[other[idx]]
+                ends2 = seg.reshape(-1, 2)
+                box = np.r_[ends2.min(axis=0) + hull.min(axis=0), ends2.max(axis=0) + hull.max(axis=0)]
+                prims[run].add_strokes(functools.partial(_swept, seg, hull), len(idx), box,
+                                       spatial_order(seg[:, 0]))
 
     # ---- flashes: one template per aperture, moved
     if f.flash_xy:
         xy = f.flash_points()
         f.check_range(xy, np.arange(len(xy)), f.flash_line)
-        f_ap = np.asarray(f.flash_ap)
-        f_run = np.asarray(f.flash_run)
-        for a in np.unique(f_ap):
+        for (run, a), idx in _groups(np.asarray(f.flash_run), np.asarray(f.flash_ap)):
             tmpl = f.apertures[a].shape
             if tmpl.is_empty:
                 continue
-            m = f_ap == a
-            geoms = _translated(tmpl, xy[m])
-            runs_a = f_run[m]
-            for run in np.unique(runs_a):
-                pad_parts[run].extend(geoms[runs_a == run])
+            at = xy[idx]
+            tb = np.asarray(tmpl.bounds)
+            box = np.r_[at.min(axis=0) + tb[:2], at.max(axis=0) + tb[2:]]
+            prims[run].add_pads(functools.partial(_flashed, tmpl, at), len(idx), box, spatial_order(at))
 
     # ---- regions
     if f.region_rings:
@@ -138,33 +171,29 @@ def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry
                 # cut-ins and rounding make rings touch themselves; make_valid keeps the
                 # even-odd reading of the outline (a cut-in hole stays a hole)
                 polys[bad] = [_polygonal(g) for g in shapely.make_valid(polys[bad])]
-            for run in np.unique(r_run):
-                pad_parts[run].extend(polys[r_run == run])
+            for (run,), idx in _groups(r_run):
+                g = polys[idx]
+                b = shapely.bounds(g)
+                prims[run].add_pads(functools.partial(take, g), len(idx), shapely.total_bounds(g),
+                                    spatial_order((b[:, :2] + b[:, 2:]) / 2))
 
-    # ---- polarity in file order: the pads now (printing needs them), the dark area when asked
+    # ---- polarity in file order: the pads now (printing needs them), the dark area when asked;
+    # each run a chunk of primitives at a time (made, unioned, painted, dropped)
     runs: list = []
     unions: dict = {}
-    strokes = False
-    run_geoms = []
-    for run in range(n_runs):
-        p, d = pad_parts[run], draw_parts[run]
-        if not p and not d:
-            continue
-        geoms = np.empty(len(p) + len(d), dtype=object)
-        geoms[:len(p)] = p
-        geoms[len(p):] = d
-        strokes = strokes or bool(d)
-        run_geoms.append((run, geoms, len(p)))
-    del pad_parts, draw_parts
-    pads = _Canvas(_grid_cell([g for _, g, _ in run_geoms]))
-    for run, geoms, n_pads in run_geoms:
+    made = [(run, p) for run, p in enumerate(prims) if len(p)]
+    strokes = any(p.has_strokes for _, p in made)
+    pads = _Canvas(_grid_cell([p.bounds for _, p in made]))
+    for run, p in made:
         if f.run_dark[run]:
-            pads.add(_run_pads_union(geoms, n_pads))
+            for chunk in p.chunks(pads_only=True):
+                pads.add(_run_union(chunk))
         else:
-            whole = unions[len(runs)] = _run_union(geoms)
-            if not whole.is_empty:
-                pads.cut(whole)
-        runs.append((bool(f.run_dark[run]), geoms))
+            cuts = unions[len(runs)] = [_run_union(chunk) for chunk in p.chunks()]
+            for whole in cuts:
+                if not whole.is_empty:
+                    pads.cut(whole)
+        runs.append((bool(f.run_dark[run]), p))
     pad_area = pads.geometry()
     # without strokes both canvases would see the same unions in the same order
     return tuple(runs), pad_area, draws, unions, (None if strokes else pad_area)

@@ -1,5 +1,5 @@
-"""Polarity painting: each polarity run's primitives merged by one union (a big run in two halves
-that do not touch), dark runs added to and clear runs cut from the image so far (``_Canvas``:
+"""Polarity painting: each polarity run's primitives merged by unions, a chunk at a time (a big
+chunk in two halves that do not touch), dark runs added to and clear runs cut from the image so far (``_Canvas``:
 disjoint polygons with boxes, found through a grid, big ones cut into tiles)."""
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from ..primitives import as_primitives
 from .shapes import _EMPTY, _polygonal
 
 
@@ -121,35 +122,25 @@ def _run_union(geoms: np.ndarray) -> BaseGeometry | _Parts:
     return _union(geoms)
 
 
-def _run_pads_union(geoms: np.ndarray, n_pads: int) -> BaseGeometry | _Parts:
-    """The union of the first ``n_pads`` of a run's primitives (its flashes and regions). A big
-    run is split as ``_run_union`` splits it (halves of all its primitives, so the pads' polygons
-    come in the order they always came in)."""
-    if n_pads == 0:
-        return _EMPTY
-    if len(geoms) >= SPLIT_UNION_MIN:
-        first = _halves(geoms)
-        if first is not None:
-            pads, m = geoms[:n_pads], first[:n_pads]
-            return _Parts(_union(pads[m]), _union(pads[~m]))
-    return _union(geoms[:n_pads])
-
-
 def paint_runs(runs, unions: dict | None = None) -> BaseGeometry:
-    """The dark area of polarity runs ``(is_dark, geoms)`` in file order: each run's union added
-    to (dark) or cut from (clear) the image so far. ``unions`` holds runs' unions already made
-    (by index), so they are not made again. (What ``Layer.dark`` computes when first asked.)"""
-    canvas = _Canvas(_grid_cell([np.asarray(geoms, dtype=object) for _, geoms in runs]))
-    for k, (is_dark, geoms) in enumerate(runs):
-        whole = unions.get(k) if unions else None
-        if whole is None:
-            whole = _run_union(np.asarray(geoms, dtype=object))
-        if whole.is_empty:
-            continue
-        if is_dark:
-            canvas.add(whole)
-        else:
-            canvas.cut(whole)
+    """The dark area of polarity runs ``(is_dark, primitives)`` in file order: each run's union
+    added to (dark) or cut from (clear) the image so far, a chunk of its primitives at a time
+    (``Primitives.chunks``: a chunk's union, then the next, is the run's). ``unions`` holds runs'
+    chunk unions already made (by index), so they are not made again. (What ``Layer.dark``
+    computes when first asked.)"""
+    runs = [(d, as_primitives(g)) for d, g in runs]
+    canvas = _Canvas(_grid_cell([p.bounds for _, p in runs]))
+    for k, (is_dark, p) in enumerate(runs):
+        wholes = unions.get(k) if unions else None
+        if wholes is None:
+            wholes = (_run_union(chunk) for chunk in p.chunks())
+        for whole in wholes:
+            if whole.is_empty:
+                continue
+            if is_dark:
+                canvas.add(whole)
+            else:
+                canvas.cut(whole)
     return canvas.geometry()
 
 
@@ -313,20 +304,39 @@ class _Canvas:
         # the parts are disjoint, so their multipolygon is valid without an overlay
         return shapely.multipolygons(parts)
 
+    def _touching(self, g, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(the parts of ``idx`` whose boxes meet a box of one of ``g``'s polygons, ``g``'s
+        polygons, which of them meet one): a chunk's union spread over half the board overlaps
+        only some of what is there, so only those take part in the overlay."""
+        gp = g.parts if isinstance(g, _Parts) else shapely.get_parts(_polygonal(g))
+        gp = gp[(shapely.get_type_id(gp) == 3) & ~shapely.is_empty(gp)]
+        if len(idx) == 0:
+            return idx, gp, np.zeros(len(gp), dtype=bool)
+        b = self._boxes[idx]
+        mine, theirs = shapely.STRtree(gp).query(shapely.box(b[:, 0], b[:, 1], b[:, 2], b[:, 3]))
+        hit = np.zeros(len(gp), dtype=bool)
+        hit[theirs] = True
+        return idx[np.unique(mine)], gp, hit
+
     def add(self, g: BaseGeometry) -> None:
         if g.is_empty:
             return
         first = self.n_alive == 0
-        idx = self._near_tiled(g)
-        self._replace(idx, shapely.union(self._gather(idx), _geometry(g)) if len(idx) else g)
+        idx, gp, hit = self._touching(g, self._near_tiled(g))
+        if len(idx):
+            # the polygons of g that meet nothing are disjoint from all that is here
+            merged = shapely.union(self._gather(idx), shapely.multipolygons(gp[hit]))
+            self._replace(idx, _Parts(merged, *gp[~hit]) if (~hit).any() else merged)
+        else:
+            self._replace(idx, g)
         if (first and not self.tiled and isinstance(g, BaseGeometry) and g.geom_type == "MultiPolygon"
                 and self.n_alive == shapely.get_num_geometries(g)):
             self.whole = g  # what geometry() would build again from g's parts
 
     def cut(self, g: BaseGeometry) -> None:
-        idx = self._near_tiled(g)
+        idx, gp, hit = self._touching(g, self._near_tiled(g))
         if len(idx):
-            self._replace(idx, shapely.difference(self._gather(idx), _geometry(g)))
+            self._replace(idx, shapely.difference(self._gather(idx), shapely.multipolygons(gp[hit])))
 
     def geometry(self) -> BaseGeometry:
         live = np.nonzero(self.alive)[0]
@@ -339,14 +349,13 @@ class _Canvas:
         return self._gather(live)
 
 
-def _grid_cell(runs_geoms: list) -> float | None:
-    """A grid cell size for ``_Canvas`` over these runs' primitives: about the side of the board's
-    area per run (None for a few runs, where a scan of the boxes is as cheap)."""
-    if len(runs_geoms) < 64:
+def _grid_cell(run_boxes: list) -> float | None:
+    """A grid cell size for ``_Canvas`` over runs of these boxes ([x0, y0, x1, y1], NaN for an
+    empty run): about the side of the board's area per run (None for a few runs, where a scan of
+    the boxes is as cheap)."""
+    if len(run_boxes) < 64:
         return None
-    boxes = np.array([shapely.total_bounds(g) for g in runs_geoms if len(g)])
-    if not len(boxes):
-        return None
+    boxes = np.asarray(run_boxes, dtype=float).reshape(-1, 4)
     boxes = boxes[np.isfinite(boxes).all(axis=1)]
     if not len(boxes):
         return None
