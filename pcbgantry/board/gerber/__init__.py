@@ -10,14 +10,16 @@ instead of graphics objects; everything else is gerbonara's own code (tests comp
 Long runs of XnYnD0n statements are read a stretch at a time with numpy (``_fast_run``).
 
 Geometry is built with shapely 2 array functions: strokes (chained draws of one aperture) are
-buffered per aperture, flashes are copies of one template per aperture, and the primitives are
-kept per polarity run (``Layer.dark_runs``). The pad area (flashes and regions; printing needs
-it at once) is made here; the dark area (everything) only when it is asked for (``Layer.dark``,
-``paint_runs``): it is most of a read's time and printing does not need it. Either way each run
-of same-polarity objects is merged by one (disjoint-subset) union, a big run in two halves that
-do not touch on two threads; a clear run is then subtracted from what was drawn before it (file
-order). The image so far is kept as disjoint polygons with boxes (``_Canvas``), so each later
-run only touches its neighbourhood and files that switch polarity thousands of times stay fast.
+buffered per aperture, flashes are copies of one template per aperture. The primitives are kept
+per polarity run (``Layer.dark_runs``) as recipes (``board.primitives``), made when a run is
+painted: a run of up to 20,000 at once, a bigger one 2,000 at a time in spatial strips, so a big
+file's primitives never all exist at once. The pad area (flashes and regions; printing needs it at
+once) is made here; the dark area (everything) only when it is asked for (``Layer.dark``,
+``paint_runs``): it is most of a read's time and printing does not need it. Either way each chunk
+of same-polarity primitives is merged by one (disjoint-subset) union (a big chunk in two halves
+that do not touch); a clear run is then subtracted from what was drawn before it (file order).
+The image so far is kept as disjoint polygons with boxes (``_Canvas``), so each later chunk only
+touches its neighbourhood and files that switch polarity thousands of times stay fast.
 
 The package's modules, one per concern: ``shapes`` (apertures, macro primitives, arcs to
 shapely), ``features`` (what a parser found; limits checks), ``build`` (the geometry builder),
