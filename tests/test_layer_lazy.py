@@ -15,6 +15,7 @@ import shapely
 
 from conftest import ROOT, corpus_file
 from pcbgantry.board import gerber as gmod
+from pcbgantry.board import primitives
 from pcbgantry.board.gerber import canvas as gcanvas
 from pcbgantry.board.gerber import read_gerber
 from pcbgantry.board.layer import Layer
@@ -50,8 +51,9 @@ def check_layer(layer: Layer) -> None:
     for dark, run in layer.dark_runs:
         geoms = np.asarray(run, dtype=object)  # the run's primitives, all made
         assert isinstance(dark, bool) and geoms.ndim == 1 and len(geoms) == len(run) > 0
-        chunks = list(run.chunks(7))  # a few at a time: the same primitives
-        assert sum(len(k) for k in chunks) == len(geoms) and all(len(k) <= 7 for k in chunks)
+        chunks = list(run.chunks(7))  # a few at a time (a big run): the same primitives
+        assert sum(len(k) for k in chunks) == len(geoms)
+        assert all(len(k) <= 7 for k in chunks) or (len(chunks) == 1 and len(run) <= primitives.WHOLE)
         # the run's box holds its primitives', within the chord tolerance (a stroke's box is its
         # centreline's widened by the radius: its polygon's round ends fall inside that circle)
         tb, rb = shapely.total_bounds(geoms), run.bounds
@@ -163,6 +165,21 @@ def test_synthetic_board_split_union(tmp_path):
         assert sum(len(g) for _, g in layer.dark_runs) >= gcanvas.SPLIT_UNION_MIN
         check_layer(layer)
         assert_same_area(layer.pads, pads_painted(p, layer))
+
+
+@pytest.mark.parametrize("pour", [False, True])
+def test_runs_painted_in_small_chunks_are_the_painting(tmp_path, monkeypatch, pour):
+    """A big run is made, unioned and painted a chunk at a time in spatial strips: with runs of
+    more than 50 primitives done 7 at a time, the pads and the dark area are still the runs
+    painted by plain overlays (and the pads the pads' painting), on a board with and without a
+    pour and its clear hole, and on a corpus board with clear runs."""
+    monkeypatch.setattr(primitives, "WHOLE", 50)
+    monkeypatch.setattr(primitives, "CHUNK", 7)
+    for p in (_grid_board(tmp_path, 300, pour), str(corpus_file("eagle-newer/copper_bottom.gbr"))):
+        layer = read_gerber(p)
+        assert max(len(g) for _, g in layer.dark_runs) > 50
+        check_layer(layer)
+        assert_same_area(layer.pads, pads_painted(p, layer), rel=1e-7)
 
 
 @pytest.mark.slow
