@@ -55,18 +55,31 @@ class _Piece:
     """``n`` primitives made by ``make(index)`` (an int array into the piece's items), with
     their joint bounds."""
 
-    def __init__(self, make: Callable[[np.ndarray], np.ndarray], n: int, bounds, order: np.ndarray | None):
+    def __init__(self, make: Callable[[np.ndarray], np.ndarray], n: int, bounds, order: np.ndarray | None,
+                 exact: bool):
         self.make, self.n, self._box = make, n, np.asarray(bounds, dtype=float)
         self.order = np.arange(n) if order is None else order
-        self._exact = n > WHOLE  # a big piece keeps the box its recipe gives (within the chord tolerance)
+        # a box from the recipe is exact for moved templates, hulls and regions (adding an offset
+        # to every vertex keeps their minimum); a stroke's (centreline and radius) holds its
+        # polygon within the chord tolerance: a small piece of strokes is made once for the
+        # exact box and kept, a big one keeps the recipe's box
+        self._exact = exact or n > WHOLE
+        self._made: np.ndarray | None = None
 
     @property
     def bounds(self) -> np.ndarray:
-        if not self._exact:  # a small one is made once for its exact box
-            self._box, self._exact = shapely.total_bounds(self.make(self.order)), True
+        if not self._exact:
+            self._made = self.make(self.order)
+            self._box, self._exact = shapely.total_bounds(self._made), True
         return self._box
 
+    def all(self) -> np.ndarray:
+        return self._made if self._made is not None else self.make(self.order)
+
     def chunks(self, size: int) -> Iterator[np.ndarray]:
+        if self._made is not None:
+            yield from (self._made[a:a + size] for a in range(0, self.n, size))
+            return
         for a in range(0, self.n, size):
             yield self.make(self.order[a:a + size])
 
@@ -90,12 +103,15 @@ class Primitives:
         return p
 
     def add_pads(self, make, n: int, bounds, order=None) -> None:
+        """``n`` pads made by ``make(index)``; ``bounds`` their exact joint box."""
         if n:
-            self._pads.append(_Piece(make, n, bounds, order))
+            self._pads.append(_Piece(make, n, bounds, order, exact=True))
 
-    def add_strokes(self, make, n: int, bounds, order=None) -> None:
+    def add_strokes(self, make, n: int, bounds, order=None, exact: bool = True) -> None:
+        """``n`` strokes made by ``make(index)``; ``bounds`` their joint box, exact or (not
+        ``exact``) holding them."""
         if n:
-            self._strokes.append(_Piece(make, n, bounds, order))
+            self._strokes.append(_Piece(make, n, bounds, order, exact))
 
     def __len__(self) -> int:
         return self.n_pads + sum(p.n for p in self._strokes)
@@ -118,7 +134,7 @@ class Primitives:
         pieces = self._pads if pads_only else self._pads + self._strokes
         if sum(p.n for p in pieces) <= WHOLE:
             if pieces:
-                yield np.concatenate([p.make(p.order) for p in pieces])
+                yield np.concatenate([p.all() for p in pieces])
             return
         for piece in pieces:
             yield from piece.chunks(size)

@@ -48,7 +48,36 @@ def _groups(*keys: np.ndarray):
         yield tuple(int(np.asarray(a)[idx[0]]) for a in keys), idx
 
 
+# A run's share of an aperture's objects below this is made with the other small shares in one
+# call and handed out made (a file may switch polarity at every pad: tens of thousands of runs of
+# one or two objects); a bigger share is kept as a recipe, made when it is painted.
+SMALL_PIECE = 256
+
+
+def _hand_out(groups, make, box_of, order_of, add) -> None:
+    """Give each run its share of some objects: ``groups`` [(run, indices)], ``make(indices)``
+    the objects' primitives, ``box_of(indices)`` their box, ``order_of(indices)`` their painting
+    order, ``add(run, make, n, box, order)`` what takes a share (``Primitives.add_pads`` or
+    ``add_strokes`` of the run)."""
+    small = [(run, idx) for run, idx in groups if len(idx) < SMALL_PIECE]
+    if small:
+        made = make(np.concatenate([idx for _, idx in small]))
+        b = shapely.bounds(made)
+        starts = np.cumsum([0] + [len(idx) for _, idx in small])
+        lo = np.minimum.reduceat(b[:, :2], starts[:-1], axis=0)
+        hi = np.maximum.reduceat(b[:, 2:], starts[:-1], axis=0)
+        for k, (run, idx) in enumerate(small):
+            add(run, functools.partial(take, made[starts[k]:starts[k + 1]]), len(idx), np.r_[lo[k], hi[k]], None)
+    for run, idx in groups:
+        if len(idx) >= SMALL_PIECE:
+            add(run, functools.partial(_subset, make, idx), len(idx), box_of(idx), order_of(idx))
+
+
 # The recipes of a run's primitives (``Primitives``): module functions, so a Layer pickles.
+def _subset(make, idx: np.ndarray, i: np.ndarray) -> np.ndarray:
+    return make(idx[i])
+
+
 def _buffered(lines: np.ndarray, r: np.ndarray, quad_segs: np.ndarray, i: np.ndarray) -> np.ndarray:
     """Strokes ``lines[i]`` of round apertures, radius ``r[i]``, in their order (one buffer call
     per arc setting)."""
@@ -126,37 +155,47 @@ def _build(f: _Features) -> tuple[tuple, BaseGeometry, Draws, dict, BaseGeometry
             s_ap = d_ap[sel][~join]
             s_r = ap_width[s_ap] / 2
             s_q = np.array([circle_quad_segs(r, f.tol) for r in s_r.tolist()], dtype=np.int64)
-            for (run,), idx in _groups(d_run[sel][~join]):
-                g_lines, r = lines[idx], s_r[idx]
-                prims[run].add_strokes(functools.partial(_buffered, g_lines, r, s_q[idx]), len(idx),
-                                       shapely.total_bounds(g_lines) + r.max() * np.array([-1, -1, 1, 1]),
-                                       spatial_order(s_first[idx]))
+            _hand_out([(run, idx) for (run,), idx in _groups(d_run[sel][~join])],
+                      functools.partial(_buffered, lines, s_r, s_q),
+                      lambda idx: shapely.total_bounds(lines[idx]) + s_r[idx].max() * np.array([-1, -1, 1, 1]),
+                      lambda idx: spatial_order(s_first[idx]),
+                      lambda run, *a: prims[run].add_strokes(*a, exact=False))
 
         # other apertures: each segment swept by the aperture's convex outline (Minkowski sum)
         other = np.nonzero(~ap_round[d_ap[seg_draw]] & (ap_width[d_ap[seg_draw]] > 0))[0]
         if len(other):
-            for (run, a), idx in _groups(d_run[seg_draw[other]], d_ap[seg_draw[other]]):
+            o_run, o_ap = d_run[seg_draw[other]], d_ap[seg_draw[other]]
+            for (a,), of_a in _groups(o_ap):
                 hull = f.apertures[a].hull
                 if hull is None:
                     continue
-                seg = draws.segments[other[idx]]
-                ends2 = seg.reshape(-1, 2)
-                box = np.r_[ends2.min(axis=0) + hull.min(axis=0), ends2.max(axis=0) + hull.max(axis=0)]
-                prims[run].add_strokes(functools.partial(_swept, seg, hull), len(idx), box,
-                                       spatial_order(seg[:, 0]))
+                seg = draws.segments[other[of_a]]
+
+                def box(idx, seg=seg, hull=hull):
+                    e = seg[idx].reshape(-1, 2)
+                    return np.r_[e.min(axis=0) + hull.min(axis=0), e.max(axis=0) + hull.max(axis=0)]
+
+                _hand_out([(run, idx) for (run,), idx in _groups(o_run[of_a])],
+                          functools.partial(_swept, seg, hull), box,
+                          lambda idx, seg=seg: spatial_order(seg[idx, 0]),
+                          lambda run, *a: prims[run].add_strokes(*a))
 
     # ---- flashes: one template per aperture, moved
     if f.flash_xy:
         xy = f.flash_points()
         f.check_range(xy, np.arange(len(xy)), f.flash_line)
-        for (run, a), idx in _groups(np.asarray(f.flash_run), np.asarray(f.flash_ap)):
+        f_run = np.asarray(f.flash_run)
+        for (a,), of_a in _groups(np.asarray(f.flash_ap)):
             tmpl = f.apertures[a].shape
             if tmpl.is_empty:
                 continue
-            at = xy[idx]
+            at = xy[of_a]
             tb = np.asarray(tmpl.bounds)
-            box = np.r_[at.min(axis=0) + tb[:2], at.max(axis=0) + tb[2:]]
-            prims[run].add_pads(functools.partial(_flashed, tmpl, at), len(idx), box, spatial_order(at))
+            _hand_out([(run, idx) for (run,), idx in _groups(f_run[of_a])],
+                      functools.partial(_flashed, tmpl, at),
+                      lambda idx, at=at, tb=tb: np.r_[at[idx].min(axis=0) + tb[:2], at[idx].max(axis=0) + tb[2:]],
+                      lambda idx, at=at: spatial_order(at[idx]),
+                      lambda run, *a: prims[run].add_pads(*a))
 
     # ---- regions
     if f.region_rings:

@@ -221,6 +221,7 @@ class _Canvas:
         return idx[ok]
 
     TILE_VERTICES = 2000  # a bigger polygon is cut into tiles so later runs touch only a few
+    TOUCH_ALL = 4096  # below this many (new polygon, old part) pairs all take part in an overlay
 
     def _tiles(self, q: BaseGeometry) -> list[BaseGeometry]:
         n = shapely.get_num_coordinates(q)
@@ -312,6 +313,8 @@ class _Canvas:
         gp = gp[(shapely.get_type_id(gp) == 3) & ~shapely.is_empty(gp)]
         if len(idx) == 0:
             return idx, gp, np.zeros(len(gp), dtype=bool)
+        if len(gp) * len(idx) <= self.TOUCH_ALL:  # (a small run: a tree costs more than it saves)
+            return idx, gp, np.ones(len(gp), dtype=bool)
         b = self._boxes[idx]
         mine, theirs = shapely.STRtree(gp).query(shapely.box(b[:, 0], b[:, 1], b[:, 2], b[:, 3]))
         hit = np.zeros(len(gp), dtype=bool)
