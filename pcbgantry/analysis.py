@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import InputError
 from .job import Job, summary as plan_summary
-from .movetable import KIND_NAMES
+from .motion.moves import KIND_NAMES
 from .progress import Progress, null_progress
 
 #: The report's sample rate follows the blend half-width h, the shortest time over which the
@@ -149,7 +149,7 @@ class Analysis:
 def profile_jets(plan, machine, rows, v, acc, jerk):
     """Joint velocity, acceleration and jerk (m/s..., (n, 3)) from path rates along plan
     ``rows`` (mm/s...): the gantry's joints are linear in the machine position (kinematics)."""
-    from . import kinematics as kin
+    from .motion import kinematics as kin
 
     rates = kin.for_machine(machine, unit="mm").joint_rates(np.eye(3)) / 1000.0  # m of joint per mm of path
     u = np.asarray(plan.u)[rows] @ rates
@@ -185,7 +185,7 @@ def analyse(job: Job, rate_hz: float | None = None, motors: bool = True, margin:
     from .dynamics import (DEFAULT_MARGIN, LoadStats, check_feasibility, gantry_matrices, inverse_dynamics,
                            motor_top_speed, validate_for_dynamics)
     from .report.envelope import Envelope
-    from .trajectory import sample
+    from .motion.trajectory import sample
 
     progress = progress or null_progress()
     margin = DEFAULT_MARGIN if margin is None else margin

@@ -14,12 +14,13 @@ from typing import Sequence
 
 import numpy as np
 
-from . import __version__, movetable
+from . import __version__
+from .motion import moves as movetable
 from .board.layer import Layer
 from .errors import InputError
 from .machine import Machine, to_json_dict, to_toml
-from .moves import Placement, check_travel, compute_placement, gcode_to_moves, join_parts, paths_to_moves
-from .movetable import GRID_DECIMALS, KIND_NAMES, Moves
+from .motion.segment import Placement, check_travel, compute_placement, gcode_to_moves, join_parts, paths_to_moves
+from .motion.moves import GRID_DECIMALS, KIND_NAMES, Moves
 from .progress import Progress, null_progress
 
 #: /2: moves.csv has arc_radius_mm and dwell_s and exact coordinates, summary.json plan_options and
@@ -83,7 +84,7 @@ def time_moves(moves: Moves, machine: Machine, options: PlanOptions):
     ``limit_by_motors`` re-timed until the motors can follow every move (limit_report says what
     it cost; None without). The one mapping of PlanOptions to the planner, for board files and
     plan directories alike."""
-    from .planner import plan_moves
+    from .motion.planner import plan_moves
 
     kwargs = dict(profile=options.profile, blend_s=options.blend_s, jerk_mm_s3=options.jerk_mm_s3,
                   junction_deviation_mm=options.junction_deviation_mm)
@@ -93,7 +94,7 @@ def time_moves(moves: Moves, machine: Machine, options: PlanOptions):
     if not options.limit_by_motors:
         return plan, None
     from .dynamics import validate_for_dynamics
-    from .motor_limits import plan_within_motors
+    from .dynamics.motor_limits import plan_within_motors
 
     validate_for_dynamics(machine, motors=True)
     return plan_within_motors(moves, machine, margin_of(options), kwargs, plan=plan)
@@ -190,7 +191,7 @@ def _travel_locator(jobs: list[LayerJob]):
     pad fill, a pour hatch, the board edge), the line of the layer's draw, hole or slot nearest
     the point that leaves the travel (none when nothing of the layer lies within 2 mm of it
     beyond its width)."""
-    from .moves import split_source
+    from .motion.segment import split_source
 
     def locate(i: int, point_mm, source: str):
         path, line = split_source(source)
@@ -339,7 +340,7 @@ def run_plan(paths: Sequence[str], machine: Machine, options: PlanOptions, kind:
     timings["plan"] = time.perf_counter() - t0
     job = Job(machine, options, jobs, moves, placement, plan, None, timings, warnings, limit_report)
     if options.sample_rate_hz:
-        from .trajectory import sample
+        from .motion.trajectory import sample
 
         t0 = time.perf_counter()
         progress.stage("sampling trajectory")
@@ -504,7 +505,7 @@ def render_outputs(job: Job, csv_trajectory: bool = False, fmt: str = "csv") -> 
         if png is not None:
             files.append(("profile.png", png))
     if job.trajectory is not None:
-        from .trajectory import save_npz, to_csv
+        from .motion.trajectory import save_npz, to_csv
 
         traj = job.trajectory
         files.append(("trajectory.npz", lambda path: save_npz(traj, path)))

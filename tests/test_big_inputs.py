@@ -138,7 +138,7 @@ def test_job_beyond_move_limit_is_refused_before_planning(tmp_path, monkeypatch,
     """A job of more moves than MAX_MOVES is exit 2 naming the file and the limit, and OUTDIR
     is not made. The G-code program has 60 G1 moves (more than a limit of 50); the Gerber layer
     one long trace of 60 points."""
-    from pcbgantry import movetable
+    from pcbgantry.motion import moves as movetable
 
     monkeypatch.setattr(movetable, "MAX_MOVES", 50)
     if kind == "gcode":

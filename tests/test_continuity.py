@@ -22,10 +22,10 @@ from pcbgantry.board.gcode import read_gcode
 from pcbgantry.inputs import expand_paths
 from pcbgantry.job import PlanOptions, run_plan
 from pcbgantry.machine import default_machine
-from pcbgantry.moves import gcode_to_moves, home_mm
-from pcbgantry.movetable import KIND_CODES
-from pcbgantry.planner import plan_moves
-from pcbgantry.trajectory import sample
+from pcbgantry.motion.segment import gcode_to_moves, home_mm
+from pcbgantry.motion.moves import KIND_CODES
+from pcbgantry.motion.planner import plan_moves
+from pcbgantry.motion.trajectory import sample
 
 # Files a folder read picks up by their extension that are no board file.
 NOT_BOARD_FILES = {"diptrace/LICENSE.txt": "the licence text; a .txt is taken for a drill file"}
@@ -197,7 +197,7 @@ def test_arduino_shield_programs_start_where_the_tool_is():
     # the cycle time is less than when each program started at its work origin on the board
     # (joined by retract / travel / plunge to it, then the program's own G00 Z40 up again)
     from pcbgantry.board.gcode import parse_gcode
-    from pcbgantry.moves import join_parts
+    from pcbgantry.motion.segment import join_parts
 
     parts = [gcode_to_moves(parse_gcode(Path(p).read_text(), p, start=(0, 0, 0)), m, lj.placement)
              for lj, p in zip(job.layers, paths)]
@@ -208,7 +208,7 @@ def test_arduino_shield_programs_start_where_the_tool_is():
 def test_a_part_starting_outside_the_travel_is_named_by_its_own_line_not_by_the_join():
     from pcbgantry.board.gcode import parse_gcode
     from pcbgantry.errors import InputError
-    from pcbgantry.moves import Placement, check_travel, join_parts
+    from pcbgantry.motion.segment import Placement, check_travel, join_parts
 
     m = default_machine()
     a = gcode_to_moves(parse_gcode("G0 X10 Y10 Z1\nG1 X20 F600\n", "a.ngc"), m, Placement((50.0, 50.0)))
@@ -224,7 +224,7 @@ def test_a_part_starting_outside_the_travel_is_named_by_its_own_line_not_by_the_
 
 def test_a_program_planned_alone_starts_from_home_with_its_own_z_move():
     from pcbgantry.board.gcode import parse_gcode
-    from pcbgantry.moves import Placement, from_home
+    from pcbgantry.motion.segment import Placement, from_home
 
     m = default_machine()
     home = home_mm(m)

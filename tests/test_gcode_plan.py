@@ -10,9 +10,9 @@ import pytest
 from conftest import corpus_file
 from pcbgantry.board.gcode import read_gcode
 from pcbgantry.machine import default_machine
-from pcbgantry.moves import check_travel, compute_placement, fill_unknown, gcode_to_moves, home_mm
-from pcbgantry.planner import plan_moves
-from pcbgantry.trajectory import sample
+from pcbgantry.motion.segment import check_travel, compute_placement, fill_unknown, gcode_to_moves, home_mm
+from pcbgantry.motion.planner import plan_moves
+from pcbgantry.motion.trajectory import sample
 
 PROGRAMS = [
     "kroneum/isolation.nc",

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pcbgantry import kinematics as K
+from pcbgantry.motion import kinematics as K
 from pcbgantry.machine import default_machine
 
 q1, q2, q3, d = sp.symbols("q1 q2 q3 d", real=True)

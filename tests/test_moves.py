@@ -9,8 +9,8 @@ import pytest
 
 from pcbgantry.errors import InputError
 from pcbgantry.machine import default_machine
-from pcbgantry.moves import Placement, arc_chord_counts, check_travel, compute_placement
-from pcbgantry.movetable import KIND_CODES, Moves
+from pcbgantry.motion.segment import Placement, arc_chord_counts, check_travel, compute_placement
+from pcbgantry.motion.moves import KIND_CODES, Moves
 
 
 def test_lower_left_placement_puts_board_corner_at_margin():
@@ -89,7 +89,7 @@ def _assert_connected(moves):
 
 
 def test_toolpaths_become_one_continuous_path_with_slots_and_hits():
-    from pcbgantry.moves import paths_to_moves
+    from pcbgantry.motion.segment import paths_to_moves
     from pcbgantry.toolpath import Path
 
     m = default_machine()
@@ -117,7 +117,7 @@ KIND_CODES_INV = {v: k for k, v in KIND_CODES.items()}
 
 def test_gcode_moves_are_continuous_and_arcs_stay_on_their_circle(tmp_path):
     from pcbgantry.board.gcode import parse_gcode
-    from pcbgantry.moves import from_home, gcode_to_moves
+    from pcbgantry.motion.segment import from_home, gcode_to_moves
 
     prog = parse_gcode("G21 G90\nG0 X10 Y10 Z1\nG1 Z-0.1 F60\nG2 X10 Y10 I5 J0 F300\n"
                        "G3 X20 Y20 R10\nG0 Z2\n", "t.ngc")
@@ -145,7 +145,7 @@ def rows_by_spec(paths, machine, placement, start_xy=None):
     safe height to its first point, a plunge (for a drill, the drill stroke) to the work height
     of its operation, a stroke between consecutive points, a retract; then the rows of no length
     (numpy's norm of end - start not above 1e-9 mm) left out."""
-    from pcbgantry.movetable import CUT, DRILL, PLUNGE, PRINT, RETRACT, TRAVEL
+    from pcbgantry.motion.moves import CUT, DRILL, PLUNGE, PRINT, RETRACT, TRAVEL
 
     if not paths:
         return Moves()
@@ -218,7 +218,7 @@ def random_paths(rng, n, empty=True, near=True):
 def test_paths_to_moves_matches_the_row_by_row_statement(seed):
     from dataclasses import replace
 
-    from pcbgantry.moves import paths_to_moves
+    from pcbgantry.motion.segment import paths_to_moves
 
     rng = np.random.default_rng(seed)
     # rows of no length that vanish exactly, also ones just under 1e-9 mm, or none at all
@@ -246,7 +246,7 @@ def test_paths_to_moves_matches_the_row_by_row_statement(seed):
 
 
 def test_paths_to_moves_table_is_continuous_and_drops_only_empty_rows():
-    from pcbgantry.moves import paths_to_moves
+    from pcbgantry.motion.segment import paths_to_moves
 
     rng = np.random.default_rng(11)
     paths = [p for p in random_paths(rng, 500)]

@@ -11,9 +11,9 @@ import pytest
 
 from pcbgantry.errors import InputError
 from pcbgantry.machine import default_machine
-from pcbgantry.movetable import DWELL, PRINT, RETRACT, TRAVEL, Moves
-from pcbgantry.planner import TABLE_COLUMNS, plan_moves
-from pcbgantry.trajectory import sample
+from pcbgantry.motion.moves import DWELL, PRINT, RETRACT, TRAVEL, Moves
+from pcbgantry.motion.planner import TABLE_COLUMNS, plan_moves
+from pcbgantry.motion.trajectory import sample
 
 
 def polyline(points, kind=PRINT, feed=100.0, radius=np.inf, source="test.gcode:1"):
@@ -168,7 +168,7 @@ def test_passes_match_loop_on_random_long_program():
     c[rng.uniform(size=n + 1) < 0.05] = 0
     a = rng.uniform(100, 5000, n)
     L = 10 ** rng.uniform(-3, 1, n)
-    from pcbgantry.planner import passes_v2
+    from pcbgantry.motion.planner import passes_v2
     got = np.sqrt(passes_v2(c ** 2, a, L))
     np.testing.assert_allclose(got, reference_passes(c, a, L), rtol=1e-11, atol=1e-9)
 

@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
-from pcbgantry.movetable import DRILL, PLUNGE, PRINT, RETRACT, TRAVEL, Moves
-from pcbgantry.moves import Placement
+from pcbgantry.motion.moves import DRILL, PLUNGE, PRINT, RETRACT, TRAVEL, Moves
+from pcbgantry.motion.segment import Placement
 from pcbgantry.outputs import figure_png
 from pcbgantry.report import preview as P
 from pcbgantry.report import raster as R

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pcbgantry import profile as P
+from pcbgantry.motion import profile as P
 
 
 def close(x, ref, rtol=0.0, atol=0.0):

@@ -9,10 +9,10 @@ import pytest
 
 from pcbgantry.errors import InputError
 from pcbgantry.machine import default_machine
-from pcbgantry.movetable import DWELL, PRINT, TRAVEL, Moves
-from pcbgantry.planner import plan_moves
-from pcbgantry import trajectory
-from pcbgantry.trajectory import load_npz, sample, save_npz, to_csv
+from pcbgantry.motion.moves import DWELL, PRINT, TRAVEL, Moves
+from pcbgantry.motion.planner import plan_moves
+from pcbgantry.motion import trajectory
+from pcbgantry.motion.trajectory import load_npz, sample, save_npz, to_csv
 
 from test_planner import arc_chords, polyline, program, random_polyline, zigzag
 

@@ -59,8 +59,8 @@ def recorded_calls(files: list[str]):
 
 
 def bench(files: list[str], reps: int) -> dict:
-    from pcbgantry.movetable import Moves
-    from pcbgantry.moves import check_travel, from_home, paths_to_moves
+    from pcbgantry.motion.moves import Moves
+    from pcbgantry.motion.segment import check_travel, from_home, paths_to_moves
     from pcbgantry.toolpath import order_paths
 
     machine, orders, moves = recorded_calls(files)

@@ -31,9 +31,9 @@ import numpy as np
 
 
 from pcbgantry.machine import default_machine  # noqa: E402
-from pcbgantry.movetable import PRINT, Moves  # noqa: E402
-from pcbgantry.planner import plan_moves  # noqa: E402
-from pcbgantry.trajectory import sample  # noqa: E402
+from pcbgantry.motion.moves import PRINT, Moves  # noqa: E402
+from pcbgantry.motion.planner import plan_moves  # noqa: E402
+from pcbgantry.motion.trajectory import sample  # noqa: E402
 
 
 def synthetic_program(n: int, seed: int = 0) -> Moves:

@@ -10,13 +10,13 @@ from .stream import TrajectorySource
 
 def source_for_job(job, period_s: float) -> TrajectorySource:
     """The job's plan sampled at the cycle period, through the kinematics, as stream targets."""
-    from ..trajectory import sample
+    from ..motion.trajectory import sample
 
     traj = sample(job.plan, job.machine, 1.0 / period_s)
     return TrajectorySource.from_trajectory(traj, job.machine)
 
 
 def home_positions_mm(machine) -> list[float]:
-    from ..moves import home_mm
+    from ..motion.segment import home_mm
 
     return [float(v) for v in home_mm(machine)]

@@ -52,7 +52,7 @@ class TrajectorySource:
         X = d + q1, Y = q2, Z = q3)."""
         q_mm = np.asarray(trajectory.q, dtype=float) * 1000.0
         if machine is not None:
-            from pcbgantry import kinematics
+            from pcbgantry.motion import kinematics
 
             q_mm = np.asarray(kinematics.for_machine(machine, "mm").forward(q_mm), dtype=float)
         return cls.from_arrays(np.asarray(trajectory.t, dtype=float), q_mm)

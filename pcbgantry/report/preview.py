@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..movetable import CUT, DRILL, PRINT, TRAVEL
+from ..motion.moves import CUT, DRILL, PRINT, TRAVEL
 from .raster import (COPPER_ALPHA, COPPER_COLOURS, DPI, TRAVEL_COLOUR, TRAVEL_DASH, TRAVEL_LW, WORK_LW, Grid,
                      Lines, Rings, copper_rings, raster_image)
 

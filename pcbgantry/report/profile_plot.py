@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..movetable import KIND_NAMES
+from ..motion.moves import KIND_NAMES
 
 REGION_COLOURS = {"accelerate": "#4C72B0", "blend": "#DD8452", "cruise": "#55A868", "decelerate": "#C44E52"}
 SUB_SCALE, SUB_DROP = 0.7, 0.25  # a subscript's size and how far it sits below the baseline, in font sizes

@@ -23,7 +23,7 @@ import time
 import numpy as np
 import shapely
 
-from ..movetable import check_moves
+from ..motion.moves import check_moves
 from .coverage import dark_runs, measure_print
 from .ngon import as_complex, cnorm, ngon_levels, ngon_unions, outline_table, regular_ngons, round_paths, sub_table
 from .paths import Path, Toolpaths, as_lines, paths_from_lines, source_name, total_length

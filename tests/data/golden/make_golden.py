@@ -146,7 +146,7 @@ def moves_digest(mv, rows=slice(None)):
 
 
 def job_record(job):
-    from pcbgantry.movetable import KIND_NAMES
+    from pcbgantry.motion.moves import KIND_NAMES
 
     layers = []
     for lj in job.layers:

@@ -15,9 +15,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import InputError
-from .machine import Machine
-from .movetable import CUT, DRILL, DWELL, PLUNGE, PRINT, RETRACT, TRAVEL, KIND_NAMES, Moves
+from ..errors import InputError
+from ..machine import Machine
+from .moves import CUT, DRILL, DWELL, PLUNGE, PRINT, RETRACT, TRAVEL, KIND_NAMES, Moves
 
 # An arc that would need more chords than this is an input error, not a memory blow-up.
 MAX_ARC_CHORDS = 20_000_000
@@ -329,7 +329,7 @@ def gcode_to_moves(program, machine: Machine, placement: Placement, chord_tol_mm
     tolerance (GRBL). Kinds: pure Z moves are plunge (down) or retract (up), canned-cycle strokes
     drill, G0 with XY travel, G1/G2/G3 with XY cut, G4 dwell.
     """
-    from .board.program import ARC_CCW, ARC_CW, DWELL as G_DWELL, RAPID
+    from ..board.program import ARC_CCW, ARC_CW, DWELL as G_DWELL, RAPID
 
     tol = machine.planner.chord_tolerance_mm if chord_tol_mm is None else chord_tol_mm
     if not (tol > 0 and math.isfinite(tol)):

@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import profile as prof
-from .errors import InputError
-from .movetable import DWELL, KIND_NAMES, Moves
+from ..errors import InputError
+from .moves import DWELL, KIND_NAMES, Moves
 
 ZERO_LENGTH_MM = 1e-9
 DEFAULT_JUNCTION_DEVIATION_MM = 0.01  # GRBL's default
@@ -148,7 +148,7 @@ class Plan:
 
     def write_csv(self, fh) -> None:
         """``csv_bytes()`` written to the binary file ``fh`` a block of rows at a time."""
-        from .csvformat import Labels, write_csv
+        from ..csvformat import Labels, write_csv
 
         cols = self._table(Labels(KIND_NAMES, self.kind))  # kind as codes: no name per row
         decimals = [0, None] + [TABLE_DECIMALS.get(c, 6) for c in TABLE_COLUMNS[2:]]
@@ -156,7 +156,7 @@ class Plan:
 
     def to_csv(self, path) -> None:
         """Write ``table()`` as CSV (via a temporary name, then os.replace)."""
-        from .outputs import write_bytes_atomic
+        from ..outputs import write_bytes_atomic
 
         write_bytes_atomic(path, self.csv_bytes())
 

@@ -1,7 +1,7 @@
 """The move table: the point-to-point moves the gantry makes, in machine coordinates (mm).
 
-This is the hand-over value between board files and timing: ``moves.py`` builds it from toolpaths
-or G-code, ``planner.py`` times it. Columns are numpy arrays of one length, one row per move.
+This is the hand-over value between board files and timing: ``segment`` builds it from toolpaths
+or G-code, ``planner`` times it. Columns are numpy arrays of one length, one row per move.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def check_moves(n: int, path: str, limit: int | None = None) -> None:
     """InputError naming ``path`` when a job of ``n`` moves is beyond ``limit`` (MAX_MOVES)."""
     limit = MAX_MOVES if limit is None else limit
     if n > limit:
-        from .errors import InputError
+        from ..errors import InputError
 
         raise InputError(f"the job has more than {limit:,} moves with this file, the limit (MAX_MOVES: "
                          "about 600 bytes of memory a move); split the job", path)

@@ -27,7 +27,7 @@ import numpy as np
 
 
 from . import kinematics as kin
-from .errors import InputError
+from ..errors import InputError
 
 
 @dataclass
@@ -368,7 +368,7 @@ def _columns(traj: Trajectory):
 
 
 def _atomic_write(path, write):
-    from .outputs import write_with
+    from ..outputs import write_with
 
     write_with(path, write)
 
