@@ -351,7 +351,7 @@ def _progress(args):
 
 
 def cmd_info(args) -> int:
-    from .inputs import describe, format_description, read_inputs
+    from .board.inputs import describe, format_description, read_inputs
 
     values = read_inputs(args.files, progress=_progress(args), **_readers(args))
     _print_warnings(values.warnings)
@@ -372,7 +372,7 @@ def _given(args, names: dict) -> dict:
 def _plan_options(args, **defaults):
     """PlanOptions from the options given; ``defaults`` (a command's own) for some not given,
     PlanOptions's defaults for the rest."""
-    from .job import PlanOptions
+    from .pipeline.plan import PlanOptions
 
     return PlanOptions(**{**defaults, **_given(args, TOOLPATH_ARGS), **_given(args, TIMING_ARGS)})
 
@@ -382,8 +382,8 @@ def load_job(args, **defaults):
     unless --machine is given, its recorded timing with the timing options given applied), or
     the board files planned with the options given (``defaults`` for some not given)."""
     from . import machine as machine_mod
-    from .job import run_plan
-    from .plandir import is_plan_dir, load_plan_dir
+    from .pipeline.plan import run_plan
+    from .pipeline.plandir import is_plan_dir, load_plan_dir
 
     if len(args.files) == 1 and is_plan_dir(args.files[0]):
         fixed = {**TOOLPATH_ARGS, **READER_ARGS}
@@ -400,8 +400,8 @@ def load_job(args, **defaults):
 
 def cmd_plan(args) -> int:
     from . import machine as machine_mod
-    from .job import render_outputs, run_plan
-    from .outputs import check_output_dir, write_all
+    from .pipeline.plan import render_outputs, run_plan
+    from .io.outputs import check_output_dir, write_all
 
     check_output_dir(args.output)
     m = machine_mod.load(args.machine)
@@ -453,9 +453,9 @@ def cmd_machine(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .analysis import analyse, report_files
-    from .job import margin_of
-    from .outputs import check_output_dir, write_all
+    from .pipeline.report import analyse, report_files
+    from .pipeline.plan import margin_of
+    from .io.outputs import check_output_dir, write_all
 
     check_output_dir(args.output)
     progress = _progress(args)
@@ -524,7 +524,7 @@ def cmd_drive_sim(args) -> int:
 def cmd_stream(args) -> int:
     from .can.session import source_for_job
     from .can.stream import StreamError, stream
-    from .outputs import check_output_file, write_text_atomic
+    from .io.outputs import check_output_file, write_text_atomic
 
     for out in (args.json, args.log):
         if out:
@@ -567,7 +567,7 @@ def cmd_stream(args) -> int:
 def cmd_can(args) -> int:
     from . import machine as machine_mod
     from .can.dbc import make_dbc
-    from .outputs import write_text_atomic
+    from .io.outputs import write_text_atomic
 
     if args.can_command != "dbc":
         raise InputError("can: choose an action (dbc)")

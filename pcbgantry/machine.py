@@ -312,7 +312,7 @@ def load(path: str | None) -> Machine:
     """The default machine with the overrides of the TOML file at ``path`` (None = default)."""
     if path is None:
         return default_machine()
-    from .inputs import check_input_file
+    from .board.inputs import check_input_file
 
     check_input_file(path, "machine file")  # a regular file (a FIFO would block, a directory is no machine file)
     try:

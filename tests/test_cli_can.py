@@ -11,7 +11,7 @@ import numpy as np
 from conftest import SAMPLES
 from pcbgantry import cli
 from pcbgantry.can.dbc import make_dbc
-from pcbgantry.job import PlanOptions, run_plan
+from pcbgantry.pipeline.plan import PlanOptions, run_plan
 from pcbgantry.machine import default_machine
 
 DRILL = SAMPLES / "blinky" / "blinky-PTH.drl"

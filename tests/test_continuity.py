@@ -19,8 +19,8 @@ import pytest
 
 from conftest import CORPUS, ROOT, SAMPLES, corpus_file
 from pcbgantry.board.gcode import read_gcode
-from pcbgantry.inputs import expand_paths
-from pcbgantry.job import PlanOptions, run_plan
+from pcbgantry.board.inputs import expand_paths
+from pcbgantry.pipeline.plan import PlanOptions, run_plan
 from pcbgantry.machine import default_machine
 from pcbgantry.motion.segment import gcode_to_moves, home_mm
 from pcbgantry.motion.moves import KIND_CODES

@@ -21,8 +21,8 @@ import pytest
 import fuzz_harness as fh
 from conftest import SAMPLES, corpus_file
 from pcbgantry import cli
-from pcbgantry.inputs import read_inputs
-from pcbgantry.outputs import write_all, write_with
+from pcbgantry.board.inputs import read_inputs
+from pcbgantry.io.outputs import write_all, write_with
 from pcbgantry.progress import Progress
 
 EDGE = SAMPLES / "blinky" / "blinky-Edge_Cuts.gbr"

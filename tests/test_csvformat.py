@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 
-from pcbgantry.csvformat import Labels, csv_bytes, format_rows, python_format, write_csv
+from pcbgantry.io.csvformat import Labels, csv_bytes, format_rows, python_format, write_csv
 
 
 def reference(columns, decimals, trim):

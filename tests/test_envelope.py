@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pcbgantry.report.envelope import Envelope
+from pcbgantry.render.envelope import Envelope
 
 
 def brute(x, y, lo, hi, columns):

@@ -291,7 +291,7 @@ def test_pickle_with_and_without_the_union(tmp_path, monkeypatch, computed):
 
 
 def test_info_reports_the_unions_area(tmp_path):
-    from pcbgantry.inputs import describe
+    from pcbgantry.board.inputs import describe
 
     p = _clear_board(tmp_path, 20)
     layer = read_gerber(p)
@@ -300,9 +300,9 @@ def test_info_reports_the_unions_area(tmp_path):
 
 
 def _plan_outputs(path: str, tmp_path, monkeypatch, mode: str = "print"):
-    from pcbgantry.job import PlanOptions, render_outputs, run_plan
+    from pcbgantry.pipeline.plan import PlanOptions, render_outputs, run_plan
     from pcbgantry.machine import default_machine, from_dict
-    from pcbgantry.outputs import write_all
+    from pcbgantry.io.outputs import write_all
 
     m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}},
                   base=default_machine())

@@ -152,7 +152,7 @@ def test_plan_does_not_depend_on_the_machines_speed(monkeypatch):
     """2-opt in a plan is bounded by work, not time: a slow clock gives the same moves."""
     from pathlib import Path as FsPath
 
-    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.pipeline.plan import PlanOptions, run_plan
     from pcbgantry.machine import default_machine
     import time
 

@@ -7,9 +7,9 @@ import os
 import numpy as np
 import pytest
 
-from pcbgantry import outputs
-from pcbgantry.csvformat import Labels, csv_bytes, write_csv
-from pcbgantry.outputs import write_text_atomic
+from pcbgantry.io import outputs
+from pcbgantry.io.csvformat import Labels, csv_bytes, write_csv
+from pcbgantry.io.outputs import write_text_atomic
 
 AWKWARD = ["print", "a,b", 'say "hi"', "line\nbreak", "Ünïcode.gbr:12", "", "cr\rhere"]
 

@@ -9,9 +9,9 @@ import pytest
 
 from conftest import SAMPLES, corpus_file
 from pcbgantry import cli
-from pcbgantry.job import PlanOptions, run_plan
+from pcbgantry.pipeline.plan import PlanOptions, run_plan
 from pcbgantry.machine import default_machine, load
-from pcbgantry.plandir import load_plan_dir
+from pcbgantry.pipeline.plandir import load_plan_dir
 
 BLINKY = SAMPLES / "blinky"
 CHIBI = corpus_file("kicad-older/chibi_2024-F.Cu.gbr")

@@ -325,7 +325,7 @@ def test_empty_program():
 
 
 def test_profile_figure_and_speed_colours(tmp_path):
-    from pcbgantry.report.profile_plot import profile_figure, speed_colours
+    from pcbgantry.render.profile_plot import profile_figure, speed_colours
     mv = polyline([(0, 0, 10), (1, 0, 10), (41, 0, 10)], feed=150.0)
     plan = plan_moves(mv, default_machine(), profile="rest")
     for i in range(len(plan)):            # a blended triangle, and one with a cruise

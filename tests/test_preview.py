@@ -14,10 +14,10 @@ from PIL import Image
 
 from pcbgantry.motion.moves import DRILL, PLUNGE, PRINT, RETRACT, TRAVEL, Moves
 from pcbgantry.motion.segment import Placement
-from pcbgantry.outputs import figure_png
-from pcbgantry.report import preview as P
-from pcbgantry.report import raster as R
-from pcbgantry.report.preview import _polyline
+from pcbgantry.io.outputs import figure_png
+from pcbgantry.render import preview as P
+from pcbgantry.render import raster as R
+from pcbgantry.render.preview import _polyline
 
 WORK = (0x7A / 255, 0x1F / 255, 0x1F / 255)  # untimed work moves
 TRAVEL_GREY = 0.55
@@ -382,7 +382,7 @@ def test_axes_ticks_labels_grid_and_colorbar_are_matplotlibs(timed, offset):
 
 
 def test_raster_agrees_with_the_vector_drawing_on_a_corpus_board(corpus):
-    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.pipeline.plan import PlanOptions, run_plan
     from pcbgantry.machine import default_machine
 
     path = corpus("kicad-older/chibi_2024-F.Cu.gbr")

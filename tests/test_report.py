@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from conftest import SAMPLES
-from pcbgantry.analysis import analyse
-from pcbgantry.plandir import load_plan_dir
-from pcbgantry.job import PlanOptions, run_plan
+from pcbgantry.pipeline.report import analyse
+from pcbgantry.pipeline.plandir import load_plan_dir
+from pcbgantry.pipeline.plan import PlanOptions, run_plan
 from pcbgantry.machine import default_machine
 
 BLINKY = SAMPLES / "blinky"
@@ -52,7 +52,7 @@ def test_report_files_and_summary_contract(tmp_path):
 def test_dynamics_csv_force_matches_newton(tmp_path):
     """F3 in dynamics.csv against m3 q3'' + v3 q3' + m3 g computed here from its own columns, to
     the rounding of the columns (half a unit of each one's last decimal)."""
-    from pcbgantry.analysis import CSV_DECIMALS
+    from pcbgantry.pipeline.report import CSV_DECIMALS
 
     out = tmp_path / "rep"
     assert run("report", *TOP, "-o", out, "--quiet", "--rate", "500").returncode == 0
@@ -197,7 +197,7 @@ def test_peaks_hold_at_a_coarse_rate():
 
 def test_block_pass_equals_one_pass():
     """The report's statistics, gathered in blocks, against np.trapezoid and max over all samples."""
-    import pcbgantry.analysis as A
+    import pcbgantry.pipeline.report as A
 
     job = run_plan([str(p) for p in TOP], default_machine(), PlanOptions())
     one = analyse(job, rate_hz=400.0)
@@ -218,7 +218,7 @@ def test_block_pass_equals_one_pass():
 
 
 def test_default_rate_follows_the_blend():
-    from pcbgantry.analysis import default_rate_hz
+    from pcbgantry.pipeline.report import default_rate_hz
 
     job = run_plan([str(p) for p in TOP], default_machine(), PlanOptions())
     assert default_rate_hz(job.plan) == 400.0  # 2 samples per 5 ms half-blend

@@ -31,8 +31,8 @@ def capture(traces: int) -> list:
     """[(name, header, columns, decimals, trim)] of moves.csv and plan.csv; Labels columns as
     (labels, codes)."""
     import bench_plan
-    import pcbgantry.csvformat as csvformat
-    from pcbgantry import job as jobmod
+    import pcbgantry.io.csvformat as csvformat
+    from pcbgantry.pipeline import plan as jobmod
     from pcbgantry.machine import default_machine, from_dict
 
     with tempfile.TemporaryDirectory() as d:
@@ -79,7 +79,7 @@ def main() -> None:
         print(f"planning the synthetic board of {args.traces} traces (once; cached in {cache})")
         tables = capture(args.traces)
         cache.write_bytes(pickle.dumps(tables, protocol=pickle.HIGHEST_PROTOCOL))
-    import pcbgantry.csvformat as this
+    import pcbgantry.io.csvformat as this
 
     mods = [("this", this)]
     if args.against:

@@ -32,9 +32,9 @@ CORPUS = ROOT / "tests" / "data" / "corpus"
 
 def recorded_calls(files: list[str]):
     """(machine, order_paths calls, paths_to_moves calls) of one plan of ``files``."""
-    import pcbgantry.job as J
+    import pcbgantry.pipeline.plan as J
     import pcbgantry.toolpath as tp
-    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.pipeline.plan import PlanOptions, run_plan
     from pcbgantry.machine import default_machine, from_dict
 
     m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}},

@@ -51,9 +51,9 @@ def synthetic_gerber(path: Path, n_traces: int, seed: int = 1) -> None:
 
 
 def run_case(files: list[str], outdir: str) -> dict:
-    from pcbgantry.job import PlanOptions, render_outputs, run_plan
+    from pcbgantry.pipeline.plan import PlanOptions, render_outputs, run_plan
     from pcbgantry.machine import default_machine, from_dict
-    from pcbgantry.outputs import write_all
+    from pcbgantry.io.outputs import write_all
 
     m = default_machine()
     # the synthetic board is larger than the default travel

@@ -27,10 +27,10 @@ def cpu_s() -> float:
 
 
 def main() -> None:
-    from pcbgantry.analysis import analyse, report_files
-    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.pipeline.report import analyse, report_files
+    from pcbgantry.pipeline.plan import PlanOptions, run_plan
     from pcbgantry.machine import default_machine
-    from pcbgantry.outputs import write_all
+    from pcbgantry.io.outputs import write_all
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("boards", nargs="*", default=[str(CORPUS_BOARD)])

@@ -83,7 +83,7 @@ def bench(layer: Layer, pen: float, tool: float) -> dict:
 def plan_orderings(files: list[str]) -> list[tuple]:
     """(paths, start, keyword arguments) of every order_paths call ``pcbgantry plan`` makes."""
     import pcbgantry.toolpath as tp
-    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.pipeline.plan import PlanOptions, run_plan
     from pcbgantry.machine import default_machine, from_dict
 
     m = from_dict({"axes": {"x": {"travel_mm": [0.0, 1000.0]}, "y": {"travel_mm": [0.0, 1000.0]}}},

@@ -18,7 +18,7 @@ _HEAD_BYTES = 65536
 
 
 def _head(path: str) -> str:
-    from ..inputs import check_input_file
+    from .inputs import check_input_file
 
     check_input_file(path)  # a regular file: a FIFO or a device is refused before it is opened
     p = Path(path)

@@ -148,7 +148,7 @@ class Plan:
 
     def write_csv(self, fh) -> None:
         """``csv_bytes()`` written to the binary file ``fh`` a block of rows at a time."""
-        from ..csvformat import Labels, write_csv
+        from ..io.csvformat import Labels, write_csv
 
         cols = self._table(Labels(KIND_NAMES, self.kind))  # kind as codes: no name per row
         decimals = [0, None] + [TABLE_DECIMALS.get(c, 6) for c in TABLE_COLUMNS[2:]]
@@ -156,7 +156,7 @@ class Plan:
 
     def to_csv(self, path) -> None:
         """Write ``table()`` as CSV (via a temporary name, then os.replace)."""
-        from ..outputs import write_bytes_atomic
+        from ..io.outputs import write_bytes_atomic
 
         write_bytes_atomic(path, self.csv_bytes())
 

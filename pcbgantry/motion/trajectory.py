@@ -368,7 +368,7 @@ def _columns(traj: Trajectory):
 
 
 def _atomic_write(path, write):
-    from ..outputs import write_with
+    from ..io.outputs import write_with
 
     write_with(path, write)
 

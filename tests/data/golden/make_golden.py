@@ -82,7 +82,7 @@ def corpus_machine():
 
 
 def run_corpus_job(name, mode):
-    from pcbgantry.job import PlanOptions, run_plan
+    from pcbgantry.pipeline.plan import PlanOptions, run_plan
 
     return run_plan([str(CORPUS / f) for f in CORPUS_JOBS[name]], corpus_machine(),
                     PlanOptions(mode=mode, coverage="off"))

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .outputs import figure_png
-from .report.preview import preview_figure
-from .report.profile_plot import profile_figure
+from ..io.outputs import figure_png
+from .preview import preview_figure
+from .profile_plot import profile_figure
 
 
 def preview_png(data) -> bytes:

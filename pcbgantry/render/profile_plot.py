@@ -96,7 +96,7 @@ def profile_figure(plan, index: int, path, n_points: int = 400):
     fig.subplots_adjust(left=0.1, right=0.98, bottom=0.12, top=0.91)
     if path is None:
         return fig
-    from ..outputs import figure_png, write_bytes_atomic
+    from ..io.outputs import figure_png, write_bytes_atomic
 
     write_bytes_atomic(path, figure_png(fig, tight=False))
     return str(path)

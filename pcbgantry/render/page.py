@@ -29,7 +29,7 @@ def _plt():
 
 
 def _img(fig) -> str:
-    from ..outputs import figure_png
+    from ..io.outputs import figure_png
 
     return f'<img src="data:image/png;base64,{base64.b64encode(figure_png(fig)).decode()}">'
 
@@ -52,7 +52,7 @@ def showcase_row(plan, axis: int) -> int:
 
 def move_loads(analysis, row: int, n: int = 600):
     """One move sampled finely from its closed-form profile, and its loads (inverse dynamics)."""
-    from ..analysis import profile_jets
+    from ..pipeline.report import profile_jets
     from ..dynamics import inverse_dynamics
 
     plan = analysis.job.plan

@@ -9,9 +9,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .board.layer import Layer
-from .errors import InputError, quote_path
-from .progress import Progress, null_progress
+from .layer import Layer
+from ..errors import InputError, quote_path
+from ..progress import Progress, null_progress
 
 # Extensions worth trying when a directory is given; the kind is still detected from content.
 _BOARD_SUFFIXES = {".gbr", ".gtl", ".gbl", ".gko", ".gm1", ".ger", ".art", ".pho", ".drl", ".xln",
@@ -53,7 +53,7 @@ def _folder_files(folder: str, skipped: list[str]) -> list[str]:
     extension names a format is read, and is an error if it is bad."""
     import stat
 
-    from .board.detect import detect_kind, kind_from_extension
+    from .detect import detect_kind, kind_from_extension
 
     found = []
     for q in sorted(Path(folder).iterdir()):
@@ -122,7 +122,7 @@ def read_inputs(paths: Sequence[str], kind: str | None = None, gerber_backend: s
     Every file is checked first (``check_input_file``). ``lenient``: geometry a reader cannot
     read (a garbled Gerber draw) is skipped with a warning instead of being an error. Progress
     is shown by bytes read."""
-    from .board import read
+    from . import read
 
     progress = progress or null_progress()
     out = Inputs()
@@ -160,7 +160,7 @@ def describe(value) -> dict:
             d["warnings"] = list(value.warnings)
         return d
     # G-code program
-    from .board.program import RAPID, DWELL
+    from .program import RAPID, DWELL
 
     # a move from where the tool is (before the program gives an axis) has no known length: the
     # lengths are of the other moves, and how many were left out is said

@@ -18,7 +18,7 @@ from typing import Iterable
 def check_output_dir(path: str | os.PathLike) -> None:
     """Raise InputError, before any work, if ``path`` cannot be an output directory: it is a
     file, or the nearest part of it that exists is not a directory this process may write in."""
-    from .errors import InputError
+    from ..errors import InputError
 
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -40,7 +40,7 @@ def check_output_dir(path: str | os.PathLike) -> None:
 
 def check_output_file(path: str | os.PathLike) -> None:
     """As check_output_dir, for an output file: not a directory, its directory writable."""
-    from .errors import InputError
+    from ..errors import InputError
 
     p = Path(path)
     if p.is_dir():
