@@ -242,8 +242,11 @@ def test_random_flashes_follow_file_order(tmp_path, flashes):
         disc = shapely.Point(x / 4, y / 4).buffer(d / 8, quad_segs=256)
         ref = ref.union(disc) if dark else ref.difference(disc)
     layer = read(write(tmp_path, "".join(body)))
-    assert layer.dark.area == pytest.approx(ref.area, rel=2e-3, abs=1e-9)
-    assert layer.dark.symmetric_difference(ref).area <= 2e-3 * max(ref.area, 1e-9) + 1e-9
+    # each circle's polygon lies within TOL of the circle, so the two images differ by at most
+    # TOL times the circles' perimeters (a thin crescent left by a clear disc can be all edge)
+    edge = TOL * sum(2 * np.pi * d / 8 for _, _, d, _ in flashes)
+    assert layer.dark.area == pytest.approx(ref.area, rel=2e-3, abs=edge)
+    assert layer.dark.symmetric_difference(ref).area <= 2e-3 * max(ref.area, 1e-9) + edge
     assert layer.pads.symmetric_difference(layer.dark).area <= 1e-9 + 1e-9 * ref.area
 
 
