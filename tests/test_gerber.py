@@ -553,7 +553,7 @@ def test_dark_area_agrees_with_gerbv(rel, tmp_path):
 # ------------------------------------------------------------- fast path, split union (issue 2)
 
 from pcbgantry.board import gerber as gmod  # noqa: E402
-from pcbgantry.board.gerber import canvas as gcanvas  # noqa: E402
+from pcbgantry.board import canvas as gcanvas
 from pcbgantry.board.gerber import gerbonara_parser as gparser  # noqa: E402
 
 

@@ -16,8 +16,9 @@ import shapely
 from conftest import ROOT, corpus_file
 from pcbgantry.board import gerber as gmod
 from pcbgantry.board import primitives
-from pcbgantry.board.gerber import canvas as gcanvas
+from pcbgantry.board import canvas as gcanvas
 from pcbgantry.board.gerber import read_gerber
+from pcbgantry.board import layer as layer_mod
 from pcbgantry.board.layer import Layer
 from test_gerber import CORPUS_GERBERS, _grid_board, c, write
 
@@ -104,7 +105,7 @@ def pads_painted(path: str, layer: Layer) -> shapely.Geometry:
 @pytest.mark.parametrize("rel", CORPUS_GERBERS)
 def test_lazy_union_is_the_runs_painted_on_corpus(rel, monkeypatch):
     p = str(corpus_file(rel))
-    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    monkeypatch.setattr(layer_mod, "paint_runs", no_union)
     layer = read_gerber(p)  # reading never makes the union
     bounds = None
     if not layer.has_clear:
@@ -138,7 +139,7 @@ def test_corpus_has_clear_runs_and_they_read_as_before():
 
 def test_bounds_and_emptiness_without_the_union(monkeypatch):
     p = str(corpus_file("kicad-older/chibi_2024-F.Cu.gbr"))
-    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    monkeypatch.setattr(layer_mod, "paint_runs", no_union)
     layer = read_gerber(p)
     assert not layer.has_clear and layer._dark is None
     bounds, empty = layer.bounds_mm, layer.is_empty
@@ -188,7 +189,7 @@ def test_synthetic_20000_traces(tmp_path, monkeypatch):
 
     p = tmp_path / "syn.gbr"
     bench_plan.synthetic_gerber(p, 20000)
-    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    monkeypatch.setattr(layer_mod, "paint_runs", no_union)
     layer = read_gerber(str(p))
     assert not layer.is_empty and layer.bounds_mm is not None
     monkeypatch.undo()
@@ -322,7 +323,7 @@ def test_print_plan_never_makes_the_union(tmp_path, monkeypatch, board):
     else:
         p = str(tmp_path / "syn.gbr")
         bench_plan.synthetic_gerber(Path(p), 300)
-    monkeypatch.setattr(gmod, "paint_runs", no_union)
+    monkeypatch.setattr(layer_mod, "paint_runs", no_union)
     job = _plan_outputs(p, tmp_path, monkeypatch)
     assert len(job.moves) > 0
     layer = job.layers[0].source

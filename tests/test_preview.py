@@ -303,7 +303,7 @@ def test_fill_coverage_of_shapes_apart_is_exact_to_the_scanlines(shapes, k, mirr
 
 def test_preview_uses_the_primitives_and_leaves_the_union_alone(monkeypatch):
     """Without a clear run the copper comes from Layer.dark_runs; the union is never made."""
-    from pcbgantry.board import gerber
+    from pcbgantry.board import layer as layer_mod
     from pcbgantry.board.layer import Layer
 
     pads = np.array([shapely.Point(31.3 + 3 * i, 41.7).buffer(2.0) for i in range(5)], dtype=object)
@@ -312,7 +312,7 @@ def test_preview_uses_the_primitives_and_leaves_the_union_alone(monkeypatch):
     def no_union(*a, **k):
         raise AssertionError("the preview computed the dark area's union")
 
-    monkeypatch.setattr(gerber, "paint_runs", no_union)
+    monkeypatch.setattr(layer_mod, "paint_runs", no_union)
     s, e, k, _ = frame_moves()
     job = SimpleNamespace(layers=[SimpleNamespace(source=layer, placement=Placement())],
                           moves=Moves(s, e, k, np.ones(len(k)), np.zeros(len(k), np.int32), np.full(len(k), np.inf),

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from .layer import Layer
 from ..errors import InputError, quote_path
 from ..progress import Progress, null_progress
+from .detect import detect_kind, detect_role, kind_from_extension
+from .layer import KINDS, Layer
 
 # Extensions worth trying when a directory is given; the kind is still detected from content.
 _BOARD_SUFFIXES = {".gbr", ".gtl", ".gbl", ".gko", ".gm1", ".ger", ".art", ".pho", ".drl", ".xln",
@@ -24,7 +26,6 @@ def check_input_file(path: str, what: str = "board file") -> int:
     a FIFO, a socket or a device (/dev/zero) is refused before it is opened (reading one blocks
     or never ends). Standard input (``-``) is not read. ``what`` names the file in messages.
     Returns the file's size."""
-    import stat
 
     if path == "-":
         raise InputError(f"reading from standard input is not supported: name the {what}", path)
@@ -51,10 +52,6 @@ def _folder_files(folder: str, skipped: list[str]) -> list[str]:
     is none of Gerber, Excellon or G-code (a LICENSE.txt beside a drill.txt): these, and
     anything that is not a regular file, are noted in ``skipped`` and left out. A file whose
     extension names a format is read, and is an error if it is bad."""
-    import stat
-
-    from .detect import detect_kind, kind_from_extension
-
     found = []
     for q in sorted(Path(folder).iterdir()):
         suffix = q.suffix.lower()
@@ -122,8 +119,6 @@ def read_inputs(paths: Sequence[str], kind: str | None = None, gerber_backend: s
     Every file is checked first (``check_input_file``). ``lenient``: geometry a reader cannot
     read (a garbled Gerber draw) is skipped with a warning instead of being an error. Progress
     is shown by bytes read."""
-    from . import read
-
     progress = progress or null_progress()
     out = Inputs()
     out.warnings = []
@@ -205,3 +200,50 @@ def format_description(d: dict) -> str:
     for w in d.get("warnings", []):
         lines.append(f"  warning: {w}")
     return "\n".join(lines)
+
+
+
+
+def _head(path: str) -> str:
+    check_input_file(path)  # a regular file: a FIFO or a device is refused before it is opened
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            data = fh.read(_HEAD_BYTES)
+    except OSError as e:
+        raise InputError(f"cannot read file: {e.strerror}", path) from None
+    if b"\x00" in data[:4096]:
+        raise InputError("not a board file (binary data)", path, 1)
+    return data.decode("utf-8", errors="replace")
+
+
+def read(path: str, kind: str | None = None, gerber_backend: str = "gerbonara", progress=None,
+         lenient: bool = False):
+    """Read one board file: a Layer (Gerber, Excellon) or a Program (G-code).
+
+    ``kind`` overrides detection ("gerber", "excellon", "gcode"). Raises InputError for a missing,
+    unknown or bad file, and for geometry the reader cannot read (a garbled Gerber draw) unless
+    ``lenient``: then it is skipped and said in the warnings. ``progress`` (a
+    ``progress.Progress``) is told the bytes read (``set``) as the reader goes.
+    """
+    path = str(path)
+    head = _head(path)
+    if kind is None:
+        kind = detect_kind(path, head)
+    elif kind not in KINDS:
+        raise InputError(f"unknown kind {kind!r} (choose from {', '.join(KINDS)})", path)
+    # the readers are imported when a file of their kind comes (gerbonara alone takes ~0.2 s)
+    if kind == "gerber":
+        from .gerber import read_gerber
+
+        layer = read_gerber(path, backend=gerber_backend, progress=progress, lenient=lenient)
+    elif kind == "excellon":
+        from .excellon import read_excellon
+
+        layer = read_excellon(path)
+    else:
+        from .gcode import read_gcode
+
+        return read_gcode(path, progress=progress)
+    layer.role = detect_role(path, kind, head)
+    return layer

@@ -15,6 +15,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from .canvas import paint_runs
 from .primitives import Primitives, as_primitives, joint_bounds
 
 KINDS = ("gerber", "excellon", "gcode")
@@ -119,7 +120,7 @@ class Layer:
         if dark_runs is None:
             dark = shapely.Polygon() if dark is None else dark
             dark_runs = _one_run(dark)
-        self.dark_runs = tuple(dark_runs)
+        self.dark_runs = tuple((bool(d), as_primitives(g)) for d, g in dark_runs)
         self._dark = dark  # the union, once known
         self._unions = unions or None
         self._box: tuple | None = None  # (box or None,) of the dark area, once known
@@ -129,8 +130,6 @@ class Layer:
         """The dark area (dark runs minus clear runs in file order), computed on first use."""
         g = self._dark
         if g is None:
-            from .gerber import paint_runs
-
             g = self._dark = paint_runs(self.dark_runs, self._unions)
             self._unions = None  # only needed for this
         return g

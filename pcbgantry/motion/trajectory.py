@@ -399,3 +399,11 @@ def load_npz(path) -> Trajectory:
     with np.load(path) as z:
         q, qd, qdd, qddd = (np.column_stack([z[c.format(i)] for i in (1, 2, 3)]) / MM_PER_M for c in JOINT_COLUMNS)
         return Trajectory(z["t_s"], q, qd, qdd, qddd, z["move"], float(z["rate_hz"]))
+
+
+def profile_jets(plan, machine, rows, v, acc, jerk):
+    """Joint velocity, acceleration and jerk (m/s..., (n, 3)) from path rates along plan
+    ``rows`` (mm/s...): the gantry's joints are linear in the machine position (kinematics)."""
+    rates = kin.for_machine(machine, unit="mm").joint_rates(np.eye(3)) / 1000.0  # m of joint per mm of path
+    u = np.asarray(plan.u)[rows] @ rates
+    return v[:, None] * u, acc[:, None] * u, jerk[:, None] * u

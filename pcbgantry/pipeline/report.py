@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import InputError
 from .plan import Job, summary as plan_summary
 from ..motion.moves import KIND_NAMES
+from ..motion.trajectory import profile_jets
 from ..progress import Progress, null_progress
 
 #: The report's sample rate follows the blend half-width h, the shortest time over which the
@@ -144,16 +145,6 @@ class Analysis:
 
 # ----------------------------------------------------------------------------------------------
 # Analysis
-
-
-def profile_jets(plan, machine, rows, v, acc, jerk):
-    """Joint velocity, acceleration and jerk (m/s..., (n, 3)) from path rates along plan
-    ``rows`` (mm/s...): the gantry's joints are linear in the machine position (kinematics)."""
-    from ..motion import kinematics as kin
-
-    rates = kin.for_machine(machine, unit="mm").joint_rates(np.eye(3)) / 1000.0  # m of joint per mm of path
-    u = np.asarray(plan.u)[rows] @ rates
-    return v[:, None] * u, acc[:, None] * u, jerk[:, None] * u
 
 
 def knot_jets(plan, machine, lo: int, hi: int):

@@ -52,7 +52,7 @@ def showcase_row(plan, axis: int) -> int:
 
 def move_loads(analysis, row: int, n: int = 600):
     """One move sampled finely from its closed-form profile, and its loads (inverse dynamics)."""
-    from ..pipeline.report import profile_jets
+    from ..motion.trajectory import profile_jets
     from ..dynamics import inverse_dynamics
 
     plan = analysis.job.plan

@@ -36,7 +36,7 @@ from ...errors import InputError
 from ..detect import looks_like_gerber
 from ..layer import Layer
 from .build import _build, _translated
-from .canvas import (_Canvas, _components, _grid_cell, _halves, _Parts, _run_union, _union,
+from ..canvas import (_Canvas, _components, _grid_cell, _halves, _Parts, _run_union, _union,
                      paint_runs)
 from .features import _Features, _check_standard_aperture, _check_step_repeat, _truncated
 from .gerbonara_backend import _GerbonaraSink, _gerbonara_aperture, _gerbonara_macro_shape, _read_gerbonara

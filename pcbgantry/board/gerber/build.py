@@ -11,7 +11,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ..layer import Draws
 from ..primitives import Primitives, spatial_order, take
-from .canvas import _Canvas, _grid_cell, _run_union
+from ..canvas import _Canvas, _grid_cell, _run_union
 from .features import _Features
 from .shapes import _polygonal, circle_quad_segs
 

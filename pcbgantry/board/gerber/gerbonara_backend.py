@@ -13,7 +13,7 @@ from shapely.geometry.base import BaseGeometry
 from ...errors import InputError
 from .. import limits
 from ..limits import MAX_COORD_MM
-from .canvas import _union
+from ..canvas import _union
 from .features import _Features, _truncated
 from .gerbonara_parser import _gerbonara_parser_class
 from .shapes import (_EMPTY, _INCH, _Aperture, _circle, _MacroValues, _moire, _obround, _outline, _rect,

@@ -13,7 +13,7 @@ import shapely.affinity
 from ...errors import InputError
 from .. import limits
 from .build import _build
-from .canvas import paint_runs
+from ..canvas import paint_runs
 from .features import _Features, _check_standard_aperture, _check_step_repeat, _truncated
 from .shapes import _Aperture, _obround, _rect, _regular_polygon, _with_hole
 

@@ -13,6 +13,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ...errors import InputError
 from .. import limits
+from ..canvas import _EMPTY, _polygonal
 
 
 # One arc never needs more chords than this; beyond it the chord error grows (with a warning).
@@ -20,7 +21,6 @@ MAX_ARC_SEGMENTS = 10_000
 # Upper bound on all flattened points of a layer, so a hostile file cannot exhaust memory.
 MAX_POINTS = 20_000_000
 
-_EMPTY = shapely.Polygon()
 _INCH = 25.4
 
 
@@ -127,14 +127,6 @@ def _with_hole(shape: BaseGeometry, hole_d, tol: float) -> BaseGeometry:
     if hole_d and hole_d > 0:
         return shape.difference(_circle(hole_d, tol))
     return shape
-
-
-def _polygonal(g: BaseGeometry) -> BaseGeometry:
-    """Only the polygons of a geometry (make_valid may leave lines and points behind)."""
-    if g.geom_type in ("Polygon", "MultiPolygon"):
-        return g
-    parts = [p for p in shapely.get_parts(g) if p.geom_type in ("Polygon", "MultiPolygon")]
-    return shapely.union_all(parts) if parts else _EMPTY
 
 
 @dataclass

@@ -11,8 +11,17 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from ..primitives import as_primitives
-from .shapes import _EMPTY, _polygonal
+from .primitives import as_primitives
+
+_EMPTY = shapely.Polygon()
+
+
+def _polygonal(g: BaseGeometry) -> BaseGeometry:
+    """Only the polygons of a geometry (make_valid may leave lines and points behind)."""
+    if g.geom_type in ("Polygon", "MultiPolygon"):
+        return g
+    parts = [p for p in shapely.get_parts(g) if p.geom_type in ("Polygon", "MultiPolygon")]
+    return shapely.union_all(parts) if parts else _EMPTY
 
 
 # GEOS's disjoint-subset union (shapely >= 2.1) first splits the inputs into groups that do not
