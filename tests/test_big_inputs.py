@@ -111,7 +111,10 @@ def test_erode_dense_square_is_closed_form():
     assert shapely.symmetric_difference(e, shapely.box(1, 1, 9, 9)).area < 1e-9
 
 
-def test_erode_dense_ripple_matches_geos_buffer():
+def test_erode_dense_ripple_matches_geos_buffer(monkeypatch):
+    from pcbgantry.toolpath import printing
+
+    monkeypatch.setattr(printing, "ERODE_BIG_VERTICES", 2000)  # the band, not GEOS's own buffer
     n = 6000
     a = 2 * np.pi * np.arange(n) / n
     r = 20 + 0.3 * (np.arange(n) % 2)

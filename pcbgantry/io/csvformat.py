@@ -256,11 +256,14 @@ def _numeric(cols: Sequence[np.ndarray], decimals: int, trim_zeros: bool) -> lis
             out.append((pieces, None, []))
             continue
         rows = np.flatnonzero(special[i])
-        texts = [python_format(v, d, trim_zeros).encode() for v in np.asarray(x)[rows].tolist()]
+        # each distinct value formatted once (a column of inf, the radius of a straight move,
+        # has one text for a million rows)
+        bits, which = np.unique(np.asarray(x, dtype=np.float64)[rows].view(np.int64), return_inverse=True)
+        texts = [python_format(v, d, trim_zeros).encode() for v in bits.view(np.float64).tolist()]  # (-0.0 too)
         room = max(len(t) for t in texts) - sum(piece[0] for piece in pieces)
         if room > 0:
             pieces.append((room, 0))
-        out.append((pieces, rows, texts))
+        out.append((pieces, rows, (texts, which.reshape(-1))))
     return out
 
 
@@ -394,9 +397,9 @@ def _format_block(cols: Sequence, decimals: Sequence[int | None], trim_zeros: bo
         off += width + 1
     n = len(cols[0].codes if isinstance(cols[0], _Encoded) else cols[0])
     b = _layout(pieces, n)
-    for off, width, rows, texts in specials:
-        cells = np.frombuffer(b"".join(t.ljust(width, b"\0") for t in texts), np.uint8)
-        b[rows, off:off + width] = cells.reshape(len(texts), width)
+    for off, width, rows, (texts, which) in specials:
+        table = np.frombuffer(b"".join(t.ljust(width, b"\0") for t in texts), np.uint8).reshape(len(texts), width)
+        b[rows, off:off + width] = table[which]
     # padding dropped by bytes.translate (~1 ns a byte; a boolean mask: 2-6)
     return b.tobytes().translate(None, b"\0")
 

@@ -286,8 +286,10 @@ def _polygons(geoms: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 # A polygon with more vertices than this is eroded through its outline's band (``_erode_one``):
 # GEOS's inward buffer of one dense outline (a pour of 1e5 vertices with fine detail) takes time
-# and memory growing much faster than its vertices (3e4 vertices: 52 s and 2.9 GB).
-ERODE_BIG_VERTICES = 2000
+# and memory growing much faster than its vertices (3e4 vertices: 52 s and 2.9 GB). Below it
+# GEOS is faster: a ripple of 1e4 vertices 0.58 s (band 0.64 s), 2e4 2.85 s (band 2.26 s); chibi's
+# pour of 3,136 vertices 5 ms (band 47 ms, ten times per fill: 0.4 s of chibi's plan).
+ERODE_BIG_VERTICES = 15_000
 # vertices of one piece of outline buffered on its own
 ERODE_CHUNK = 32
 
