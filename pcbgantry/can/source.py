@@ -47,7 +47,7 @@ class TrajectorySource:
 
     @classmethod
     def from_trajectory(cls, trajectory, machine=None) -> "TrajectorySource":
-        """From a sampled joint trajectory (``pcbgantry.trajectory.Trajectory``: ``.t`` s, ``.q``
+        """From a sampled joint trajectory (``pcbgantry.motion.trajectory.Trajectory``: ``.t`` s, ``.q``
         (n, 3) m), through the machine's kinematics to machine X, Y, Z in mm (design.md section 2:
         X = d + q1, Y = q2, Z = q3)."""
         q_mm = np.asarray(trajectory.q, dtype=float) * 1000.0

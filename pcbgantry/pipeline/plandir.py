@@ -2,7 +2,7 @@
 
 Its moves (moves.csv, exact decimals, or moves.npz, float64) carry everything the planner needs
 (arc radius, dwell time), summary.json records the timing options (``plan_options``) and the
-machine (``machine_file``). ``load_plan_dir`` re-times the moves with ``job.time_moves``, the same
+machine (``machine_file``). ``load_plan_dir`` re-times the moves with ``plan.time_moves``, the same
 call `plan` made, so with nothing changed the plan is the one that was written (the recorded cycle
 time is checked); timing options and another machine can be given and are applied. What made the
 moves (toolpaths, placement) cannot change here: that is a new `pcbgantry plan`.
@@ -97,7 +97,7 @@ def read_summary(path: str) -> dict:
 
 def load_plan_dir(path: str, machine: Machine | None = None, **timing) -> Job:
     """The plan in directory ``path`` (as `pcbgantry plan` wrote it), re-timed by
-    ``job.time_moves`` on the recorded machine (or ``machine``) with the recorded timing options,
+    ``plan.time_moves`` on the recorded machine (or ``machine``) with the recorded timing options,
     those in ``timing`` (PlanOptions names: profile=, blend_s=, jerk_mm_s3=,
     junction_deviation_mm=, limit_by_motors=, margin=) replaced. With nothing replaced, a cycle
     time other than the recorded one is a warning in ``job.warnings``.

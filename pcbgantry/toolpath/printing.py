@@ -548,7 +548,7 @@ def print_paths(layer, pen_width_mm: float = 0.2, *, overlap: float = 0.1, max_r
     the stats: "raster" (fast estimate), "exact" (shapely union, slow) or False; with
     ``defer_coverage`` it is left to the returned ``Toolpaths.measure``, for the caller to run.
     With ``max_moves``, paths of more moves than that (as the job counts them) are an InputError
-    as soon as they are made (``movetable.check_moves``), before the rest of the fill.
+    as soon as they are made (``motion.moves.check_moves``), before the rest of the fill.
     """
     pen = float(pen_width_mm)
     if pen <= 0:
