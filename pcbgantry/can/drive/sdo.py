@@ -76,13 +76,19 @@ class SdoServerMixin:
             self._sdo = {"kind": "upload", "index": index, "sub": sub, "data": raw, "pos": 0, "toggle": 0}
             self._sdo_reply(struct.pack("<BHBI", 0x41, index, sub, len(raw)))
 
-    def _sdo_upload_segment(self, data: bytes) -> None:
+    def _sdo_segment(self, kind: str, data: bytes) -> tuple[dict, int]:
+        """The transfer under way (of ``kind``, upload or download) and this segment's toggle
+        bit, or an abort: no such transfer, or the toggle did not alternate."""
         t = self._sdo
-        if t is None or t["kind"] != "upload":
+        if t is None or t["kind"] != kind:
             raise SdoAbort(p.SDO_ABORT_COMMAND)
         toggle = (data[0] >> 4) & 1
         if toggle != t["toggle"]:
             raise SdoAbort(p.SDO_ABORT_TOGGLE)
+        return t, toggle
+
+    def _sdo_upload_segment(self, data: bytes) -> None:
+        t, toggle = self._sdo_segment("upload", data)
         chunk = t["data"][t["pos"]:t["pos"] + 7]
         t["pos"] += len(chunk)
         last = t["pos"] >= len(t["data"])
@@ -108,12 +114,7 @@ class SdoServerMixin:
             self._sdo_reply(struct.pack("<BHBI", 0x60, index, sub, 0))
 
     def _sdo_download_segment(self, data: bytes) -> None:
-        t = self._sdo
-        if t is None or t["kind"] != "download":
-            raise SdoAbort(p.SDO_ABORT_COMMAND)
-        toggle = (data[0] >> 4) & 1
-        if toggle != t["toggle"]:
-            raise SdoAbort(p.SDO_ABORT_TOGGLE)
+        t, toggle = self._sdo_segment("download", data)
         n = 7 - ((data[0] >> 1) & 0x07)
         t["data"] += bytes(data[1:1 + n])
         self._sdo_reply(bytes([0x20 | (toggle << 4)]) + bytes(7))
