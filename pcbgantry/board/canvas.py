@@ -37,8 +37,8 @@ def _union(parts) -> BaseGeometry:
     return _union_all(np.asarray(parts, dtype=object))
 
 
-# A run of at least this many objects is unioned in two halves on two threads (below it the
-# union takes a few tens of ms and the split would not pay)
+# A chunk of at least this many primitives is unioned in two halves that do not touch (below it
+# the union takes a few tens of ms and the split would not pay)
 SPLIT_UNION_MIN = 4000
 
 
@@ -113,10 +113,6 @@ class _Parts:
         if len(self.parts) == 1:
             return self.parts[0]
         return shapely.multipolygons(self.parts)
-
-
-def _geometry(g) -> BaseGeometry:
-    return g.geometry if isinstance(g, _Parts) else g
 
 
 def _run_union(geoms: np.ndarray) -> BaseGeometry | _Parts:
@@ -320,8 +316,6 @@ class _Canvas:
         only some of what is there, so only those take part in the overlay."""
         gp = g.parts if isinstance(g, _Parts) else shapely.get_parts(_polygonal(g))
         gp = gp[(shapely.get_type_id(gp) == 3) & ~shapely.is_empty(gp)]
-        if len(idx) == 0:
-            return idx, gp, np.zeros(len(gp), dtype=bool)
         if len(gp) * len(idx) <= self.TOUCH_ALL:  # (a small run: a tree costs more than it saves)
             return idx, gp, np.ones(len(gp), dtype=bool)
         b = self._boxes[idx]
@@ -334,7 +328,9 @@ class _Canvas:
         if g.is_empty:
             return
         first = self.n_alive == 0
-        idx, gp, hit = self._touching(g, self._near_tiled(g))
+        idx = self._near_tiled(g)
+        if len(idx):
+            idx, gp, hit = self._touching(g, idx)
         if len(idx):
             # the polygons of g that meet nothing are disjoint from all that is here
             merged = shapely.union(self._gather(idx), shapely.multipolygons(gp[hit]))
@@ -346,7 +342,9 @@ class _Canvas:
             self.whole = g  # what geometry() would build again from g's parts
 
     def cut(self, g: BaseGeometry) -> None:
-        idx, gp, hit = self._touching(g, self._near_tiled(g))
+        idx = self._near_tiled(g)
+        if len(idx):
+            idx, gp, hit = self._touching(g, idx)
         if len(idx):
             self._replace(idx, shapely.difference(self._gather(idx), shapely.multipolygons(gp[hit])))
 
